@@ -1,0 +1,131 @@
+# excavator_control — the single source of truth for the machine and the controllers.
+#
+# This is a ROS 2 parameters file: `ros2 launch ... params_file:=...` feeds it to the nodes, and
+# excavator_control.config.load_config() reads and validates the same file without ROS.
+# Parameters under "/**" are shared by every node; the per-node sections hold what only that node uses.
+#
+# Units: SI everywhere (m, m/s, Pa, s, rad) except valve currents, which are in mA as in the paper
+# (keys end in _ma); config.load_config() converts them to amperes in one place.
+# Every array is all-floats or all-ints or all-strings: ROS 2 refuses mixed arrays.
+
+/**:
+  ros__parameters:
+    joints: [boom, arm, bucket]
+    sample_time_s: 0.01                 # Ts, paper §4.2
+    # ASSUMPTION: the paper does not give the supply pressure; 20 MPa is typical for a 1.7 t excavator.
+    supply_pressure_pa: 2.0e+7
+
+    # D-H parameters, paper Table 1. theta ranges in degrees.
+    kinematics:
+      swing:  {a_m: 0.65,  d_m: 0.82, alpha_deg: 90.0, theta_min_deg: -180.0, theta_max_deg: 180.0}
+      boom:   {a_m: 1.8,   d_m: 0.0,  alpha_deg: 0.0,  theta_min_deg: -56.1,  theta_max_deg: 65.5}
+      arm:    {a_m: 0.95,  d_m: 0.0,  alpha_deg: 0.0,  theta_min_deg: -154.0, theta_max_deg: -30.0}
+      bucket: {a_m: 0.535, d_m: 0.0,  alpha_deg: 0.0,  theta_min_deg: -118.5, theta_max_deg: -44.5}
+
+    # Cylinder model, paper eq. (9) with Tables 2-3, and the limits of Table 4.
+    # model_a = [a1 .. a7]; a7 is in the paper's unit, (Pa^0.5 / s) per mA.
+    # area_ratio = rod-side / piston-side annulus area (load pressure P_L = p_piston - area_ratio * p_rod);
+    # ASSUMPTION: not given in the paper, 0.6 is typical.
+    hydraulics:
+      boom:
+        model_a: [0.0, 53.3, 2.5e-5, 5.0, 1.05e+10, 63.16, 8.21e+3]
+        dead_zone_ma: 300.0
+        area_ratio: 0.6
+        stroke_min_m: 0.0
+        stroke_max_m: 0.38
+        speed_max_m_s: 0.3
+        load_pressure_max_pa: 1.5e+7
+        current_max_ma: 1000.0
+        current_rate_max_ma: 100.0
+      arm:
+        model_a: [0.0, 89.17, 3.67e-5, 8.33, 1.05e+10, 71.77, 9.33e+3]
+        dead_zone_ma: 220.0
+        area_ratio: 0.6
+        stroke_min_m: 0.0
+        stroke_max_m: 0.445
+        speed_max_m_s: 0.5
+        load_pressure_max_pa: 1.2e+7
+        current_max_ma: 1000.0
+        current_rate_max_ma: 100.0
+      bucket:
+        model_a: [0.0, 133.75, 1.65e-6, 12.5, 1.05e+10, 81.33, 1.047e+4]
+        dead_zone_ma: 200.0
+        area_ratio: 0.6
+        stroke_min_m: 0.0
+        stroke_max_m: 0.352
+        speed_max_m_s: 0.5
+        load_pressure_max_pa: 1.2e+7
+        current_max_ma: 1000.0
+        current_rate_max_ma: 100.0
+
+    # The controller's (not the plant's) model: sgn() smoothed as tanh(v / width) so that
+    # its Jacobians exist at zero (trap 4). The plant keeps the true sgn.
+    model:
+      sign_width_velocity_m_s: 0.01
+      sign_width_current_ma: 2.0
+      substeps: 2                      # linearly implicit Euler substeps per Ts (stable for any)
+
+    # Cylinder linkage: joint angle <-> stroke. Retracted end (stroke 0): boom down (theta2 min),
+    # arm out (theta3 max), bucket open (theta4 max); extending raises the boom, pulls the arm in,
+    # curls the bucket.
+    linkage:
+      boom:   {type: triangle}
+      arm:    {type: triangle}
+      bucket: {type: triangle}
+
+    # MPC, paper eq. (21)/(27) and Table 4. Weights act on normalized quantities:
+    # q on (stroke error / stroke range)^2, w on (delta u / delta u max)^2.
+    mpc:
+      prediction_horizon: 10
+      control_horizon: 2
+      # Exact penalty on the soft state constraints (per unit of normalized violation).
+      soft_constraint_weight: 1.0e+5
+      dead_zone_handover_ma: 5.0        # compensation ramps through zero within ±band (model input)
+      osqp_max_iter: 200
+      osqp_eps_abs: 1.0e-6
+      osqp_eps_rel: 1.0e-6
+      boom:   {q: 1.0e+4, w: 1.0}
+      arm:    {q: 1.0e+4, w: 1.0}
+      bucket: {q: 1.0e+4, w: 1.0}
+      # LMPC linearization point (x0 = [stroke m, velocity m/s, load pressure Pa], u0 mA), eq. (28).
+      lmpc:
+        boom:   {x0: [0.19, 0.0, 0.0], u0_ma: 0.0}
+        arm:    {x0: [0.2225, 0.0, 0.0], u0_ma: 0.0}
+        bucket: {x0: [0.176, 0.0, 0.0], u0_ma: 0.0}
+
+    # EKF, paper eq. (22): standard deviations in SI units, per sample.
+    ekf:
+      gate_probability: 0.999          # Mahalanobis gate on the 2-dof innovation
+      disturbance_enabled: true
+      boom:   {process_std: [1.0e-5, 2.0e-3, 2.0e+5], measurement_std: [1.0e-4, 5.0e+4], disturbance_std_pa: 2.0e+4}
+      arm:    {process_std: [1.0e-5, 2.0e-3, 2.0e+5], measurement_std: [1.0e-4, 5.0e+4], disturbance_std_pa: 2.0e+4}
+      bucket: {process_std: [1.0e-5, 2.0e-3, 2.0e+5], measurement_std: [1.0e-4, 5.0e+4], disturbance_std_pa: 2.0e+4}
+
+controller:
+  ros__parameters:
+    controller_type: anmpc              # anmpc | lmpc
+    rate_hz: 100.0
+    estimate_timeout_s: 0.05            # older estimates -> zero valve current
+
+estimator:
+  ros__parameters:
+    measurement_timeout_s: 0.05
+
+planner:
+  ros__parameters:
+    trajectory_file: ""                 # empty: the installed config/trajectories/typical_excavation.yaml
+    autostart: true
+
+can_bridge:
+  ros__parameters:
+    interface: socketcan
+    channel: can0
+    bitrate: 500000
+    command_timeout_s: 0.03
+
+plc_sim:
+  ros__parameters:
+    interface: socketcan
+    channel: vcan0
+    watchdog_timeout_s: 0.05
+    scenario_file: ""                   # empty: the installed config/scenarios/nominal.yaml

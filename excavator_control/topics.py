@@ -1,0 +1,50 @@
+"""Topic names and types: one table shared by the ROS nodes, the simulator's bags and the report.
+
+All values SI: strokes m, velocities m/s, pressures Pa, valve currents A.
+"""
+from __future__ import annotations
+
+JOINT_NAMES = ("boom", "arm", "bucket")
+
+# name -> (ROS type, what it carries)
+TOPICS: dict[str, tuple[str, str]] = {
+    "/excavator/cylinder_states": (
+        "sensor_msgs/msg/JointState",
+        "measured cylinders from the PLC: position = stroke [m], effort = load pressure P_L [Pa]"),
+    "/excavator/chamber_pressures": (
+        "std_msgs/msg/Float64MultiArray",
+        "six chamber pressures [Pa], layout labels boom_piston, boom_rod, arm_piston, ..."),
+    "/excavator/state_estimate": (
+        "sensor_msgs/msg/JointState",
+        "EKF estimate: position = stroke [m], velocity [m/s], effort = load pressure [Pa]"),
+    "/excavator/disturbance_estimate": (
+        "std_msgs/msg/Float64MultiArray",
+        "EKF lumped disturbance load pressure per joint [Pa] (when enabled)"),
+    "/excavator/valve_command": (
+        "std_msgs/msg/Float64MultiArray",
+        "valve currents boom, arm, bucket [A] (dead zone compensated, within ±1 A)"),
+    "/excavator/reference_trajectory": (
+        "trajectory_msgs/msg/JointTrajectory",
+        "whole cylinder reference: positions = strokes [m], velocities [m/s]; transient local"),
+    "/excavator/reference": (
+        "sensor_msgs/msg/JointState",
+        "reference sample of this tick: position = stroke [m], velocity [m/s]"),
+    "/excavator/tip_reference": ("geometry_msgs/msg/PointStamped", "reference bucket tip, machine frame [m]"),
+    "/excavator/tip_measured": ("geometry_msgs/msg/PointStamped", "measured bucket tip (FK of strokes) [m]"),
+    "/excavator/controller_status": (
+        "std_msgs/msg/Float64MultiArray",
+        "per tick: solve_ms, then per joint status (0 ok, 1 held, 2 zeroed) and model input u [A]"),
+    "/diagnostics": ("diagnostic_msgs/msg/DiagnosticArray", "REP-107 diagnostics of every node"),
+}
+
+CYLINDER_STATES = "/excavator/cylinder_states"
+CHAMBER_PRESSURES = "/excavator/chamber_pressures"
+STATE_ESTIMATE = "/excavator/state_estimate"
+DISTURBANCE_ESTIMATE = "/excavator/disturbance_estimate"
+VALVE_COMMAND = "/excavator/valve_command"
+REFERENCE_TRAJECTORY = "/excavator/reference_trajectory"
+REFERENCE = "/excavator/reference"
+TIP_REFERENCE = "/excavator/tip_reference"
+TIP_MEASURED = "/excavator/tip_measured"
+CONTROLLER_STATUS = "/excavator/controller_status"
+DIAGNOSTICS = "/diagnostics"

@@ -1,0 +1,45 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>excavator_control</name>
+  <version>0.1.0</version>
+  <description>
+    Observer-based approximate nonlinear MPC (ANMPC) and linear MPC (LMPC) trajectory tracking for a
+    1.7-ton electro-hydraulic robotic excavator: CAN bridge to the PLC, per-joint EKF, OSQP-based
+    controllers, excavation planner, software-in-the-loop simulator and tracking-error report.
+  </description>
+  <maintainer email="founding-engineer@excavator-control.local">excavator_control maintainers</maintainer>
+  <license>Apache-2.0</license>
+
+  <exec_depend>rclpy</exec_depend>
+  <exec_depend>std_msgs</exec_depend>
+  <exec_depend>sensor_msgs</exec_depend>
+  <exec_depend>trajectory_msgs</exec_depend>
+  <exec_depend>diagnostic_msgs</exec_depend>
+  <exec_depend>geometry_msgs</exec_depend>
+  <exec_depend>std_srvs</exec_depend>
+  <exec_depend>lifecycle_msgs</exec_depend>
+  <exec_depend>launch</exec_depend>
+  <exec_depend>launch_ros</exec_depend>
+  <exec_depend>ros2bag</exec_depend>
+  <exec_depend>rosbag2_storage_mcap</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-scipy</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>python3-can</exec_depend>
+  <exec_depend>python3-matplotlib</exec_depend>
+  <!-- osqp, filterpy, cantools and rosbags have no rosdep key on Ubuntu 24.04:
+       they are in requirements.txt (see README, "Dependencies"). -->
+
+  <test_depend>python3-pytest</test_depend>
+  <test_depend>python3-hypothesis</test_depend>
+  <test_depend>launch_testing</test_depend>
+  <test_depend>launch_testing_ros</test_depend>
+  <test_depend>ament_copyright</test_depend>
+  <test_depend>ament_flake8</test_depend>
+  <test_depend>ament_pep257</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>

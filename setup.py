@@ -1,0 +1,57 @@
+"""excavator_control: installs with colcon (ament_python) and with plain pip (no ROS needed)."""
+from glob import glob
+import os
+
+from setuptools import find_packages, setup
+
+PACKAGE = "excavator_control"
+
+
+def tree(src):
+    """data_files entries installing every file under ``src`` into share/<package>/<src>."""
+    out = []
+    for root, _, files in os.walk(src):
+        if files:
+            out.append((os.path.join("share", PACKAGE, root), [os.path.join(root, f) for f in files]))
+    return out
+
+
+setup(
+    name=PACKAGE,
+    version="0.1.0",
+    packages=find_packages(exclude=["test", "test.*"]),
+    data_files=[
+        ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
+        (f"share/{PACKAGE}", ["package.xml"]),
+        (f"share/{PACKAGE}/launch", glob("launch/*.launch.py")),
+    ] + tree("config"),
+    python_requires=">=3.10",
+    install_requires=[
+        "numpy>=1.24", "scipy>=1.10", "PyYAML>=6", "python-can>=4.2", "matplotlib>=3.6",
+        "osqp>=1.0,<2", "filterpy>=1.4.5", "cantools>=39", "rosbags>=0.10",
+    ],
+    extras_require={"test": ["pytest>=7,<8", "hypothesis>=6"]},
+    zip_safe=True,
+    maintainer="excavator_control maintainers",
+    maintainer_email="founding-engineer@excavator-control.local",
+    description="ANMPC/LMPC trajectory tracking for an electro-hydraulic robotic excavator",
+    license="Apache-2.0",
+    tests_require=["pytest"],
+    entry_points={
+        "console_scripts": [
+            # ROS-free tools
+            "excavator-sim = excavator_control.sim:main",
+            "excavator-report = excavator_control.report:main",
+            "excavator-bench = excavator_control.bench:main",
+            "excavator-plc-sim = excavator_control.plc_sim:main",
+            "excavator-selfcheck = excavator_control.selfcheck:main",
+            # ROS 2 nodes (ros2 run excavator_control <name>)
+            "can_bridge = excavator_control.nodes.can_bridge_node:main",
+            "estimator = excavator_control.nodes.estimator_node:main",
+            "controller = excavator_control.nodes.controller_node:main",
+            "planner = excavator_control.nodes.planner_node:main",
+            "plc_sim = excavator_control.nodes.plc_sim_node:main",
+            "sil_bus = excavator_control.nodes.sil_bus_node:main",
+        ],
+    },
+)

@@ -236,15 +236,18 @@ def load_pressure(p_piston, p_rod, area_ratio: float):
 
 
 def chamber_pressures(p_load, supply_pressure: float, area_ratio: float):
-    """Chamber pressures (piston, rod) that give ``p_load`` (simulated sensors; a simplification).
+    """Chamber pressures (piston, rod) in [0, Ps] that give ``p_load`` (simulated sensors).
 
-    At P_L = 0 the chambers sit at area_ratio*Ps/2 and Ps/2 (force balance); P_L is shared between
-    them in proportion to the areas, and both are clipped to [0, Ps].
+    A simplification for the simulator: at P_L = 0 the chambers sit at area_ratio*Ps/2 and Ps/2
+    (force balance) and P_L is shared in proportion to the areas; where a chamber would leave
+    [0, Ps] it is held at the bound and the other one carries the rest. Exact for every
+    physically possible P_L in [-area_ratio*Ps, Ps].
     """
     p_load = np.asarray(p_load, float)
-    share = p_load / (1.0 + area_ratio)
-    p_piston = np.clip(area_ratio * supply_pressure / 2.0 + share, 0.0, supply_pressure)
-    p_rod = np.clip(supply_pressure / 2.0 - share, 0.0, supply_pressure)
+    ps, a = supply_pressure, area_ratio
+    p_piston = np.clip(a * ps / 2.0 + p_load / (1.0 + a), 0.0, ps)
+    p_rod = np.clip((p_piston - p_load) / a, 0.0, ps)
+    p_piston = np.clip(p_load + a * p_rod, 0.0, ps)
     return p_piston, p_rod
 
 

@@ -69,9 +69,19 @@
     # arm out (theta3 max), bucket open (theta4 max); extending raises the boom, pulls the arm in,
     # curls the bucket.
     linkage:
-      boom:   {type: triangle}
-      arm:    {type: triangle}
-      bucket: {type: triangle}
+      # type: triangle -- cylinder between pivots at r1_m, r2_m from the joint axis, pivot angle
+      #   gamma = sigma*theta + phi0 (sigma +1 boom, -1 arm/bucket), L = sqrt(r1^2 + r2^2 - 2 r1 r2 cos gamma),
+      #   stroke = L - retracted_length_m.
+      #   ASSUMPTION: r1_m, r2_m are not in the paper (plausible for a 1.7 t machine); phi0_deg and
+      #   retracted_length_m come from excavator_control.linkage.fit_triangle(joint, r1, r2) so that the
+      #   Table 1 angle range maps onto exactly [stroke_min_m, stroke_max_m].
+      # type: table -- your machine's calibration, e.g.
+      #   bucket: {type: table, calibration_angle_deg: [-118.5, -90.0, -60.0, -44.5],
+      #            calibration_stroke_m: [0.352, 0.21, 0.07, 0.0]}
+      #   angles strictly increasing and covering the joint range; floats only, written with a dot.
+      boom:   {type: triangle, r1_m: 0.22, r2_m: 0.8, phi0_deg: 85.796251412654, retracted_length_m: 0.618571174016}
+      arm:    {type: triangle, r1_m: 0.26, r2_m: 0.88, phi0_deg: 4.061253799617, retracted_length_m: 0.680372094512}
+      bucket: {type: triangle, r1_m: 0.3, r2_m: 0.75, phi0_deg: 2.860533363122, retracted_length_m: 0.589642025072}
 
     # MPC, paper eq. (21)/(27) and Table 4. Weights act on normalized quantities:
     # q on (stroke error / stroke range)^2, w on (delta u / delta u max)^2.

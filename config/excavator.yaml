@@ -61,9 +61,9 @@
     # The controller's (not the plant's) model: sgn() smoothed as tanh(v / width) so that
     # its Jacobians exist at zero (trap 4). The plant keeps the true sgn.
     model:
-      sign_width_velocity_m_s: 0.01
+      sign_width_velocity_m_s: 0.02
       sign_width_current_ma: 2.0
-      substeps: 2                      # linearly implicit Euler substeps per Ts (stable for any)
+      substeps: 1                      # linearly implicit Euler substeps per Ts (stable for any)
 
     # Cylinder linkage: joint angle <-> stroke. Retracted end (stroke 0): boom down (theta2 min),
     # arm out (theta3 max), bucket open (theta4 max); extending raises the boom, pulls the arm in,
@@ -89,14 +89,14 @@
       prediction_horizon: 10
       control_horizon: 2
       # Exact penalty on the soft state constraints (per unit of normalized violation).
-      soft_constraint_weight: 1.0e+5
+      soft_constraint_weight: 10.0
       dead_zone_handover_ma: 5.0        # compensation ramps through zero within ±band (model input)
-      osqp_max_iter: 200
-      osqp_eps_abs: 1.0e-6
-      osqp_eps_rel: 1.0e-6
-      boom:   {q: 1.0e+4, w: 1.0}
-      arm:    {q: 1.0e+4, w: 1.0}
-      bucket: {q: 1.0e+4, w: 1.0}
+      osqp_max_iter: 2000
+      osqp_eps_abs: 1.0e-5
+      osqp_eps_rel: 1.0e-5
+      boom:   {q: 100.0, w: 0.01}
+      arm:    {q: 100.0, w: 0.01}
+      bucket: {q: 100.0, w: 0.01}
       # LMPC linearization point (x0 = [stroke m, velocity m/s, load pressure Pa], u0 mA), eq. (28).
       lmpc:
         boom:   {x0: [0.19, 0.0, 0.0], u0_ma: 0.0}

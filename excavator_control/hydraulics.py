@@ -70,7 +70,7 @@ class CylinderModel:
     """One joint's cylinder, paper eq. (9) with the identified a1..a7 (Tables 2-3)."""
 
     def __init__(self, joint: JointConfig, supply_pressure: float, ts: float,
-                 sign_width_velocity: float = 1e-2, sign_width_current: float = 2e-3, substeps: int = 2):
+                 sign_width_velocity: float = 2e-2, sign_width_current: float = 2e-3, substeps: int = 1):
         if not (isinstance(substeps, int) and 1 <= substeps <= 100):
             raise ValueError(f"substeps = {substeps!r} is invalid: allowed an integer in [1, 100]")
         for name, v in (("supply_pressure", supply_pressure), ("ts", ts),
@@ -145,6 +145,13 @@ class CylinderModel:
 
         These are f and g of eq. (12): g = ∂x(k+1)/∂u(k); ∂x(k+1)/∂x(k) chains g along the
         horizon (eq. 15 done right) and is F(k) of the EKF, eq. (22).
+        """
+        xn, jx, ju, jd = self.step_raw(x, u, d)
+        return StepResult(np.array(xn), np.array(jx), np.array(ju), np.array(jd))
+
+    def step_raw(self, x, u, d: float = 0.0):
+        """:meth:`step_with_jacobians` as plain tuples, for the MPC's inner loop.
+
         Written in scalars: for 3 states plain floats are ~10x faster than numpy calls.
         """
         x1, x2, x3 = float(x[0]), float(x[1]), float(x[2])
@@ -178,10 +185,12 @@ class CylinderModel:
             su = (m[0][2] * c, m[1][2] * c, m[2][2] * c)
             sd = (-h * a3 * m[0][1], -h * a3 * m[1][1], -h * a3 * m[2][1])
             x1, x2, x3 = x1 + h * y[0], x2 + h * y[1], x3 + h * y[2]
+            if self.substeps == 1:
+                return (x1, x2, x3), sx, su, sd
             jx = _mm(sx, jx)
             ju = _add(_mv(sx, ju), su)
             jd = _add(_mv(sx, jd), sd)
-        return StepResult(np.array((x1, x2, x3)), np.array(jx), np.array(ju), np.array(jd))
+        return (x1, x2, x3), jx, ju, jd
 
     def step(self, x, u, d: float = 0.0) -> np.ndarray:
         """x(k+1) from x(k) with u held over Ts (the controller's prediction model)."""

@@ -41,7 +41,7 @@ def test_derivatives_are_eq9_with_true_sgn(models):
 
 def test_smoothed_model_approaches_true_sgn_away_from_zero(models):
     m = models["bucket"]
-    x = np.array([0.1, 0.1, 8e6])  # 10 smoothing widths from zero
+    x = np.array([0.1, 0.2, 8e6])  # 10 smoothing widths from zero
     assert m.smooth_derivatives(x, 0.1) == pytest.approx(m.derivatives(x, 0.1), rel=1e-7)
 
 

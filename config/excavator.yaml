@@ -99,6 +99,8 @@
       bucket: {q: 100.0, w: 0.01}
       # LMPC linearization point (x0 = [stroke m, velocity m/s, load pressure Pa], u0 mA), eq. (28).
       lmpc:
+        # The paper's LMPC baseline has no disturbance model (the EKF estimate is ANMPC's extension).
+        use_disturbance: false
         boom:   {x0: [0.19, 0.0, 0.0], u0_ma: 0.0}
         arm:    {x0: [0.2225, 0.0, 0.0], u0_ma: 0.0}
         bucket: {x0: [0.176, 0.0, 0.0], u0_ma: 0.0}
@@ -107,9 +109,9 @@
     ekf:
       gate_probability: 0.999          # Mahalanobis gate on the 2-dof innovation
       disturbance_enabled: true
-      boom:   {process_std: [1.0e-5, 2.0e-3, 2.0e+5], measurement_std: [1.0e-4, 5.0e+4], disturbance_std_pa: 2.0e+4}
-      arm:    {process_std: [1.0e-5, 2.0e-3, 2.0e+5], measurement_std: [1.0e-4, 5.0e+4], disturbance_std_pa: 2.0e+4}
-      bucket: {process_std: [1.0e-5, 2.0e-3, 2.0e+5], measurement_std: [1.0e-4, 5.0e+4], disturbance_std_pa: 2.0e+4}
+      boom:   {process_std: [5.0e-5, 1.0e-2, 5.0e+5], measurement_std: [1.0e-4, 5.0e+4], disturbance_std_pa: 2.0e+4}
+      arm:    {process_std: [5.0e-5, 1.0e-2, 5.0e+5], measurement_std: [1.0e-4, 5.0e+4], disturbance_std_pa: 2.0e+4}
+      bucket: {process_std: [5.0e-5, 1.0e-2, 5.0e+5], measurement_std: [1.0e-4, 5.0e+4], disturbance_std_pa: 2.0e+4}
 
 controller:
   ros__parameters:
@@ -128,14 +130,129 @@ planner:
 
 can_bridge:
   ros__parameters:
-    interface: socketcan
+    interface: socketcan                # python-can interface (tests use "virtual")
     channel: can0
-    bitrate: 500000
-    command_timeout_s: 0.03
+    bitrate: 500000                     # socketcan ignores it: set it with `ip link`
+    command_timeout_s: 0.03             # no fresh command for this long -> zero current, Enable 0
+    sensor_timeout_s: 0.05              # strokes/pressures older than this -> zero current, Enable 0
+    max_counter_jump: 3                 # up to 2 lost frames are counted but accepted; more: rejected
+    reopen_backoff_min_s: 0.1           # failed bus: reopen after 0.1 s, doubling up to the max
+    reopen_backoff_max_s: 5.0
+    log_file: ""                        # raw log of all traffic: *.log (candump) or *.blf; empty: off
+    # Protocol (excavator_control/can_protocol.py). To use your PLC's DBC, point dbc_file at it and
+    # map the logical names on the left to its message/signal names; "" drops an optional signal
+    # (fault_command, fault_sensor, fault_estop, watchdog_state, valves_enabled, command_age, heartbeat).
+    # Units come from the DBC's unit strings (m/mm, Pa/kPa/bar, A/mA, s/ms). Keep this block
+    # identical in can_bridge and plc_sim (test_can_protocol checks it).
+    dbc_file: ""                        # empty: the installed config/excavator.dbc
+    frames:
+      strokes: PlcStrokes
+      piston_pressures: PlcPistonPressures
+      rod_pressures: PlcRodPressures
+      status: PlcStatus
+      command: PcValveCommand
+    frame_ids:                          # decimal (0x100 = 256); a frame left out uses the DBC's ID
+      strokes: 256
+      piston_pressures: 257
+      rod_pressures: 258
+      status: 259
+      command: 512
+    signals:
+      boom_stroke: BoomStroke
+      arm_stroke: ArmStroke
+      bucket_stroke: BucketStroke
+      boom_p_piston: BoomPistonPressure
+      arm_p_piston: ArmPistonPressure
+      bucket_p_piston: BucketPistonPressure
+      boom_p_rod: BoomRodPressure
+      arm_p_rod: ArmRodPressure
+      bucket_p_rod: BucketRodPressure
+      mode: Mode
+      fault_watchdog: FaultWatchdog
+      fault_command: FaultCommand
+      fault_sensor: FaultSensor
+      fault_estop: FaultEstop
+      watchdog_state: WatchdogState
+      valves_enabled: ValvesEnabled
+      command_age: CommandAge
+      boom_current: BoomCurrent
+      arm_current: ArmCurrent
+      bucket_current: BucketCurrent
+      enable: Enable
+      heartbeat: Heartbeat
+      strokes_counter: Counter
+      strokes_crc: Crc
+      piston_pressures_counter: Counter
+      piston_pressures_crc: Crc
+      rod_pressures_counter: Counter
+      rod_pressures_crc: Crc
+      status_counter: Counter
+      status_crc: Crc
+      command_counter: Counter
+      command_crc: Crc
 
 plc_sim:
   ros__parameters:
     interface: socketcan
     channel: vcan0
-    watchdog_timeout_s: 0.05
+    bitrate: 500000
+    rate_hz: 100.0                      # sensor frames (one scan cycle) per second
+    watchdog_timeout_s: 0.05            # no valid command for this long -> valves zero, FaultWatchdog
     scenario_file: ""                   # empty: the installed config/scenarios/nominal.yaml
+    # Extra sensor noise added by the PLC (std per sample); the scenario's noise block is the usual
+    # place for sensor noise, these are for plants without one.
+    stroke_noise_std_m: 0.0
+    pressure_noise_std_pa: 0.0
+    noise_seed: 0
+    max_counter_jump: 3
+    # Protocol (excavator_control/can_protocol.py). To use your PLC's DBC, point dbc_file at it and
+    # map the logical names on the left to its message/signal names; "" drops an optional signal
+    # (fault_command, fault_sensor, fault_estop, watchdog_state, valves_enabled, command_age, heartbeat).
+    # Units come from the DBC's unit strings (m/mm, Pa/kPa/bar, A/mA, s/ms). Keep this block
+    # identical in can_bridge and plc_sim (test_can_protocol checks it).
+    dbc_file: ""                        # empty: the installed config/excavator.dbc
+    frames:
+      strokes: PlcStrokes
+      piston_pressures: PlcPistonPressures
+      rod_pressures: PlcRodPressures
+      status: PlcStatus
+      command: PcValveCommand
+    frame_ids:                          # decimal (0x100 = 256); a frame left out uses the DBC's ID
+      strokes: 256
+      piston_pressures: 257
+      rod_pressures: 258
+      status: 259
+      command: 512
+    signals:
+      boom_stroke: BoomStroke
+      arm_stroke: ArmStroke
+      bucket_stroke: BucketStroke
+      boom_p_piston: BoomPistonPressure
+      arm_p_piston: ArmPistonPressure
+      bucket_p_piston: BucketPistonPressure
+      boom_p_rod: BoomRodPressure
+      arm_p_rod: ArmRodPressure
+      bucket_p_rod: BucketRodPressure
+      mode: Mode
+      fault_watchdog: FaultWatchdog
+      fault_command: FaultCommand
+      fault_sensor: FaultSensor
+      fault_estop: FaultEstop
+      watchdog_state: WatchdogState
+      valves_enabled: ValvesEnabled
+      command_age: CommandAge
+      boom_current: BoomCurrent
+      arm_current: ArmCurrent
+      bucket_current: BucketCurrent
+      enable: Enable
+      heartbeat: Heartbeat
+      strokes_counter: Counter
+      strokes_crc: Crc
+      piston_pressures_counter: Counter
+      piston_pressures_crc: Crc
+      rod_pressures_counter: Counter
+      rod_pressures_crc: Crc
+      status_counter: Counter
+      status_crc: Crc
+      command_counter: Counter
+      command_crc: Crc

@@ -72,6 +72,7 @@ SPECS: dict[str, Spec] = {
     "mpc.osqp_eps_rel": Spec(float, 1e-12, 1e-1, description="OSQP relative tolerance"),
     "mpc.*.q": Spec(float, 0.0, 1e12, description="tracking weight on normalized stroke error"),
     "mpc.*.w": Spec(float, 1e-9, 1e12, description="weight on normalized delta u"),
+    "mpc.lmpc.use_disturbance": Spec(bool, description="LMPC uses the EKF disturbance estimate"),
     "mpc.lmpc.*.x0": Spec(list, -1e8, 1e8, length=3, description="LMPC linearization state"),
     "mpc.lmpc.*.u0_ma": Spec(float, -5000.0, 5000.0, description="LMPC linearization input [mA]"),
     "ekf.gate_probability": Spec(float, 0.5, 1.0 - 1e-12, description="outlier gate probability"),
@@ -235,6 +236,7 @@ class Config:
     soft_constraint_weight: float
     dead_zone_handover: float  # A
     osqp_max_iter: int
+    lmpc_use_disturbance: bool
     osqp_eps_abs: float
     osqp_eps_rel: float
     ekf_gate_probability: float
@@ -316,7 +318,8 @@ def config_from_params(flat: Mapping[str, Any], nodes: Mapping[str, Any] | None 
         prediction_horizon=np_, control_horizon=nm,
         soft_constraint_weight=_req(flat, "mpc.soft_constraint_weight"),
         dead_zone_handover=_req(flat, "mpc.dead_zone_handover_ma") * MA,
-        osqp_max_iter=_req(flat, "mpc.osqp_max_iter"), osqp_eps_abs=_req(flat, "mpc.osqp_eps_abs"),
+        osqp_max_iter=_req(flat, "mpc.osqp_max_iter"),
+        lmpc_use_disturbance=_req(flat, "mpc.lmpc.use_disturbance"), osqp_eps_abs=_req(flat, "mpc.osqp_eps_abs"),
         osqp_eps_rel=_req(flat, "mpc.osqp_eps_rel"),
         ekf_gate_probability=_req(flat, "ekf.gate_probability"),
         ekf_disturbance_enabled=_req(flat, "ekf.disturbance_enabled"),

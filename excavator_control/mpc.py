@@ -133,6 +133,8 @@ class JointMpc:
         self.model = model or CylinderModel.from_config(cfg, joint)
         self.np, self.nm = cfg.prediction_horizon, cfg.control_horizon
         j = self.j
+        # The paper's LMPC has no disturbance model; config lets it use the EKF's estimate too.
+        self.use_disturbance = kind != "lmpc" or cfg.lmpc_use_disturbance
         if kind == "lmpc":
             self.predictor = LinearPredictor(self.model, self.np, self.nm, j.lmpc_x0, j.lmpc_u0)
         else:
@@ -229,7 +231,8 @@ class JointMpc:
     def _solve(self, estimate, u_prev, ref):
         if not (np.isfinite(estimate).all() and math.isfinite(u_prev) and np.isfinite(ref).all()):
             return self._fail(u_prev, "non_finite")
-        x0, d = estimate[:NX], (float(estimate[NX]) if estimate.size > NX else 0.0)
+        x0 = estimate[:NX]
+        d = float(estimate[NX]) if (estimate.size > NX and self.use_disturbance) else 0.0
         u_prev = min(max(u_prev, -self.u_max), self.u_max)
         du = np.zeros(self.nm) if self.kind != "nmpc" else np.clip(self._du_guess, -self.du_max, self.du_max)
         iters = solves = 0

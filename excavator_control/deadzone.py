@@ -21,8 +21,11 @@ def compensate(u, dead_zone, band, current_max):
     Exact inverse of :func:`apply_dead_zone` for |u| >= band; within the band the dead-zone offset
     ramps linearly through zero.
     """
-    if band <= 0:
+    if not band > 0:
         raise ValueError(f"band = {band!r} is invalid: allowed > 0")
+    if isinstance(u, float):  # the controller's per-joint hot path: no numpy call overhead
+        i = u + dead_zone * min(max(u / band, -1.0), 1.0)
+        return min(max(i, -current_max), current_max)
     u = np.asarray(u, dtype=float)
     return np.clip(u + dead_zone * np.clip(u / band, -1.0, 1.0), -current_max, current_max)
 

@@ -39,6 +39,7 @@ from .hydraulics import CylinderModel
 NX = 3
 N_SLACK = 3  # stroke, velocity, load pressure
 KINDS = ("anmpc", "lmpc", "nmpc")
+SOLVED = int(osqp.SolverStatus.OSQP_SOLVED)
 COLD_START_ITERATIONS = 10000
 
 
@@ -60,20 +61,25 @@ class NonlinearPredictor:
         """Predicted states X (Np, 3) for input increments ``du`` (default 0, i.e. u held at
         u(k-1)), and S = ∂X/∂ΔU (Np, 3, Nm) along that trajectory."""
         nm = self.nm
-        cum = np.zeros(nm) if du is None else np.cumsum(np.asarray(du, float))
-        x = tuple(float(v) for v in x0[:NX])
-        s = [[0.0] * nm for _ in range(NX)]
+        cum = [0.0] * nm if du is None else np.cumsum(np.asarray(du, float)).tolist()
+        x = (float(x0[0]), float(x0[1]), float(x0[2]))
+        s = [0.0] * (NX * nm)  # S row-major: s[i * nm + c] = ∂x_i / ∂Δu_c
         xs, ss = [], []
         step = self.model.step_raw
         for j in range(self.np):
             jj = min(j, nm - 1)
             x, a, b, _ = step(x, u_prev + cum[jj], d)
             # S(j+1) = A S(j) + B T(j): u(k+j) = u(k-1) + Δu(k) + .. + Δu(k+jj)
-            s = [[a[i][0] * s[0][c] + a[i][1] * s[1][c] + a[i][2] * s[2][c] + (b[i] if c <= jj else 0.0)
-                  for c in range(nm)] for i in range(NX)]
+            new = []
+            for i in range(NX):
+                a0, a1, a2 = a[i]
+                bi = b[i]
+                for c in range(nm):
+                    new.append(a0 * s[c] + a1 * s[nm + c] + a2 * s[2 * nm + c] + (bi if c <= jj else 0.0))
+            s = new
             xs.append(x)
             ss.append(s)
-        return np.array(xs), np.array(ss)
+        return np.array(xs), np.array(ss).reshape(self.np, NX, nm)
 
 
 class LinearPredictor:
@@ -204,7 +210,7 @@ class JointMpc:
         self.solver = osqp.OSQP()
         self.solver.setup(P=p0, q=self._qvec, A=a0, l=self._l, u=self._u, verbose=False,
                           eps_abs=self.cfg.osqp_eps_abs, eps_rel=self.cfg.osqp_eps_rel,
-                          max_iter=self.cfg.osqp_max_iter, polish=True, warm_starting=True,
+                          max_iter=self.cfg.osqp_max_iter, polish=False, warm_starting=True,
                           adaptive_rho=True, adaptive_rho_interval=25, rho=1.0, scaling=0,
                           check_termination=5)
         self._cold = True
@@ -220,26 +226,25 @@ class JointMpc:
     # -- one tick ---------------------------------------------------------------------------
     def update(self, estimate, u_prev: float, reference_preview) -> float:
         t0 = time.perf_counter()
-        estimate = np.asarray(estimate, float)
-        u_prev = float(u_prev)
         ref = _pad(np.asarray(reference_preview, float), self.np)
-        u, status, iters, solves, cost = self._solve(estimate, u_prev, ref)
+        u, status, iters, solves, cost = self._solve(estimate, float(u_prev), ref)
         self.last_input = u
         self.last_info = SolveInfo(status, iters, solves, (time.perf_counter() - t0) * 1e3, cost)
-        return float(compensate(u, self.j.dead_zone, self.cfg.dead_zone_handover, self.j.current_max))
+        return compensate(float(u), self.j.dead_zone, self.cfg.dead_zone_handover, self.j.current_max)
 
     def _solve(self, estimate, u_prev, ref):
-        if not (np.isfinite(estimate).all() and math.isfinite(u_prev) and np.isfinite(ref).all()):
+        est = [float(v) for v in estimate]
+        if not (all(map(math.isfinite, est)) and math.isfinite(u_prev) and np.isfinite(ref).all()):
             return self._fail(u_prev, "non_finite")
-        x0 = estimate[:NX]
-        d = float(estimate[NX]) if (estimate.size > NX and self.use_disturbance) else 0.0
+        x0 = est[:NX]
+        d = est[NX] if (len(est) > NX and self.use_disturbance) else 0.0
         u_prev = min(max(u_prev, -self.u_max), self.u_max)
-        du = np.zeros(self.nm) if self.kind != "nmpc" else np.clip(self._du_guess, -self.du_max, self.du_max)
+        nmpc = self.kind == "nmpc"
+        du = np.clip(self._du_guess, -self.du_max, self.du_max) if nmpc else np.zeros(self.nm)
         iters = solves = 0
-        z = None
         for _ in range(self.iterations):
-            xs, ss = self.predictor.predict(x0, u_prev, d, du if self.kind == "nmpc" else None)
-            self._load(xs, ss, du, u_prev, ref)
+            xs, ss = self.predictor.predict(x0, u_prev, d, du if nmpc else None)
+            self._load(xs, ss, du if nmpc else None, u_prev, ref)
             if self._cold:  # no warm start yet: the penalty multipliers need more ADMM iterations
                 self.solver.update_settings(max_iter=COLD_START_ITERATIONS)
             res = self.solver.solve()
@@ -248,16 +253,16 @@ class JointMpc:
                 self._cold = False
             iters += res.info.iter
             solves += 1
-            if res.info.status_val != osqp.SolverStatus.OSQP_SOLVED or not np.isfinite(res.x).all():
+            if res.info.status_val != SOLVED or not np.isfinite(res.x).all():
                 return self._fail(u_prev, "not_solved", iters, solves)
-            z = res.x
-            du_new = (self._l_inv_t @ z[: self.nm]) * self.du_max
-            step = np.max(np.abs(du_new - du)) / self.du_max
+            du_new = (self._l_inv_t @ res.x[: self.nm]) * self.du_max
+            step = float(np.max(np.abs(du_new - du))) / self.du_max
             du = du_new
             if step < self.sqp_tol:
                 break
-        self._du_guess = np.append(du[1:], 0.0)  # shifted: NMPC's next initial guess
-        u = u_prev + float(np.clip(du[0], -self.du_max, self.du_max))
+        if nmpc:
+            self._du_guess = np.append(du[1:], 0.0)  # shifted: the next initial guess
+        u = u_prev + min(max(float(du[0]), -self.du_max), self.du_max)
         u = min(max(u, -self.u_max), self.u_max)
         self.fail_streak = 0
         return u, Status.OK, iters, solves, float(res.info.obj_val) + self._cost0
@@ -278,13 +283,12 @@ class JointMpc:
         nm, n_state = self.nm, self.np * NX
         # Y = x̄1 + G z, with z the normalized ΔU, linearized around du_lin
         g_all = ss * self.du_max  # (Np, 3, Nm)
-        xbar = xs - ss @ du_lin  # predicted states at ΔU = 0 of the linearization
+        xbar = xs if du_lin is None else xs - ss @ du_lin  # predicted states at ΔU = 0
         gy = g_all[:, 0, :]
         err = ref - xbar[:, 0]
         hess = 2.0 * (self.q_n * gy.T @ gy + self.j.w * np.eye(nm))
         grad = -2.0 * self.q_n * gy.T @ err
-        chol = np.linalg.cholesky(hess)
-        l_inv_t = np.linalg.inv(chol).T  # z = L^-T v
+        l_inv_t = _inv_chol_t(hess)  # z = L^-T v
         self._l_inv_t = l_inv_t
         self._qvec[:nm] = l_inv_t.T @ grad
         # normalized state rows: (x - centre)/half = xn + gn z
@@ -300,6 +304,16 @@ class JointMpc:
         self._u[nm:2 * nm] = 1.0 - u_prev / self.u_max
         self.solver.update(q=self._qvec, l=self._l, u=self._u, Ax=self._a_dense[self._a_idx])
         self._cost0 = self.q_n * float(err @ err)
+
+
+def _inv_chol_t(h):
+    """L^-T of the Cholesky factor L of a symmetric positive definite H (closed form for 2x2)."""
+    if h.shape == (2, 2):
+        l00 = math.sqrt(h[0, 0])
+        l10 = h[1, 0] / l00
+        l11 = math.sqrt(h[1, 1] - l10 * l10)
+        return np.array([[1.0 / l00, -l10 / (l00 * l11)], [0.0, 1.0 / l11]])
+    return np.linalg.inv(np.linalg.cholesky(h)).T
 
 
 def _pad(ref, n):

@@ -89,7 +89,9 @@
       prediction_horizon: 10
       control_horizon: 2
       # Exact penalty on the soft state constraints (per unit of normalized violation).
-      soft_constraint_weight: 10.0
+      soft_constraint_weight: 100.0
+      # ... plus a quadratic one, so large violations cost more than any tracking gain.
+      soft_constraint_quadratic_weight: 100.0
       dead_zone_handover_ma: 5.0        # compensation ramps through zero within ±band (model input)
       osqp_max_iter: 2000
       osqp_eps_abs: 1.0e-5

@@ -66,6 +66,7 @@ SPECS: dict[str, Spec] = {
     "mpc.prediction_horizon": Spec(int, 1, 100, description="Np"),
     "mpc.control_horizon": Spec(int, 1, 100, description="Nm (<= Np)"),
     "mpc.soft_constraint_weight": Spec(float, 1.0, 1e9, description="exact penalty on slack"),
+    "mpc.soft_constraint_quadratic_weight": Spec(float, 1e-6, 1e9, description="quadratic penalty on slack"),
     "mpc.dead_zone_handover_ma": Spec(float, 0.01, 500.0, description="dead-zone hand-over band [mA]"),
     "mpc.osqp_max_iter": Spec(int, 10, 100000, description="OSQP iteration limit"),
     "mpc.osqp_eps_abs": Spec(float, 1e-12, 1e-1, description="OSQP absolute tolerance"),
@@ -234,6 +235,7 @@ class Config:
     prediction_horizon: int
     control_horizon: int
     soft_constraint_weight: float
+    soft_constraint_quadratic_weight: float
     dead_zone_handover: float  # A
     osqp_max_iter: int
     lmpc_use_disturbance: bool
@@ -317,6 +319,7 @@ def config_from_params(flat: Mapping[str, Any], nodes: Mapping[str, Any] | None 
         model_substeps=_req(flat, "model.substeps"),
         prediction_horizon=np_, control_horizon=nm,
         soft_constraint_weight=_req(flat, "mpc.soft_constraint_weight"),
+        soft_constraint_quadratic_weight=_req(flat, "mpc.soft_constraint_quadratic_weight"),
         dead_zone_handover=_req(flat, "mpc.dead_zone_handover_ma") * MA,
         osqp_max_iter=_req(flat, "mpc.osqp_max_iter"),
         lmpc_use_disturbance=_req(flat, "mpc.lmpc.use_disturbance"), osqp_eps_abs=_req(flat, "mpc.osqp_eps_abs"),

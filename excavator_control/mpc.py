@@ -199,7 +199,7 @@ class JointMpc:
         # The ΔU block of the cost is whitened every tick (z = L^-T v with P = L L^T), so P is
         # constant: ADMM needs ~10x fewer iterations than on the raw, ill-conditioned Hessian.
         self._p_dense = np.eye(nz)
-        self._p_dense[range(nm, nz), range(nm, nz)] = 2.0  # small quadratic on slack: strict convexity
+        self._p_dense[range(nm, nz), range(nm, nz)] = 2.0 * self.cfg.soft_constraint_quadratic_weight
         self._a_phys = self._a_dense[:, :nm].copy()  # rows on the unwhitened ΔU
         self._l_inv_t = np.eye(nm)
         self._qvec = np.zeros(nz)
@@ -210,7 +210,7 @@ class JointMpc:
         self.solver = osqp.OSQP()
         self.solver.setup(P=p0, q=self._qvec, A=a0, l=self._l, u=self._u, verbose=False,
                           eps_abs=self.cfg.osqp_eps_abs, eps_rel=self.cfg.osqp_eps_rel,
-                          max_iter=self.cfg.osqp_max_iter, polish=False, warm_starting=True,
+                          max_iter=self.cfg.osqp_max_iter, polishing=False, warm_starting=True,
                           adaptive_rho=True, adaptive_rho_interval=25, rho=1.0, scaling=0,
                           check_termination=5)
         self._cold = True
@@ -247,7 +247,7 @@ class JointMpc:
             self._load(xs, ss, du if nmpc else None, u_prev, ref)
             if self._cold:  # no warm start yet: the penalty multipliers need more ADMM iterations
                 self.solver.update_settings(max_iter=COLD_START_ITERATIONS)
-            res = self.solver.solve()
+            res = self.solver.solve(raise_error=False)
             if self._cold:
                 self.solver.update_settings(max_iter=self.cfg.osqp_max_iter)
                 self._cold = False

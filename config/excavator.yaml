@@ -111,9 +111,9 @@
     ekf:
       gate_probability: 0.999          # Mahalanobis gate on the 2-dof innovation
       disturbance_enabled: true
-      boom:   {process_std: [5.0e-5, 1.0e-2, 5.0e+5], measurement_std: [1.0e-4, 5.0e+4], disturbance_std_pa: 2.0e+4}
-      arm:    {process_std: [5.0e-5, 1.0e-2, 5.0e+5], measurement_std: [1.0e-4, 5.0e+4], disturbance_std_pa: 2.0e+4}
-      bucket: {process_std: [5.0e-5, 1.0e-2, 5.0e+5], measurement_std: [1.0e-4, 5.0e+4], disturbance_std_pa: 2.0e+4}
+      boom:   {process_std: [5.0e-5, 1.0e-2, 5.0e+5], measurement_std: [1.0e-4, 5.0e+4], disturbance_std_pa: 2.0e+5}
+      arm:    {process_std: [5.0e-5, 1.0e-2, 5.0e+5], measurement_std: [1.0e-4, 5.0e+4], disturbance_std_pa: 2.0e+5}
+      bucket: {process_std: [5.0e-5, 1.0e-2, 5.0e+5], measurement_std: [1.0e-4, 5.0e+4], disturbance_std_pa: 2.0e+5}
 
 controller:
   ros__parameters:

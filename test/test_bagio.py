@@ -1,0 +1,137 @@
+"""RunLog <-> rosbag2: exact round trip, topic table, and bags recorded from the ROS nodes."""
+import numpy as np
+import pytest
+from rosbags.rosbag2 import Reader, StoragePlugin, Writer
+
+from excavator_control import messages as m
+from excavator_control import topics as tp
+from excavator_control.bagio import BagError, build_message, read_bag, typestore, write_bag
+from excavator_control.planner import plan, tip_from_strokes
+from excavator_control.runlog import SHAPES, RunLogBuilder
+
+N = 120
+
+
+@pytest.fixture(scope="module")
+def ref(cfg):
+    return plan(cfg)
+
+
+def synthetic(cfg, ref, n=N, optional=None, name="anmpc"):
+    rng = np.random.default_rng(1)
+    b = RunLogBuilder(name, cfg.joints, n, optional=optional)
+    for k in range(n):
+        y = ref.strokes[k] + rng.normal(0, 1e-3, 3)
+        values = dict(ref_velocities=ref.stroke_velocities[k], load_pressures=rng.normal(0, 1e6, 3),
+                      chamber_pressures=rng.uniform(0, 2e7, 6), est=rng.normal(0, 1, (3, 3)),
+                      disturbance=rng.normal(0, 1e5, 3), valve_currents=rng.uniform(-1, 1, 3),
+                      model_inputs=rng.uniform(-0.7, 0.7, 3), solve_ms=rng.uniform(0.3, 3), status=rng.integers(0, 3, 3),
+                      ref_tip=np.r_[ref.tip[k, :2], tip_from_strokes(ref.strokes[k], cfg)[2]],
+                      tip=tip_from_strokes(y, cfg))
+        b.append(ref.t[k], ref_strokes=ref.strokes[k], strokes=y, **{f: values[f] for f in b.names[3:]})
+    return b.build()
+
+
+@pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
+def test_round_trip_is_exact(cfg, ref, tmp_path, storage):
+    log = synthetic(cfg, ref)
+    path = write_bag(log, tmp_path / "run", storage=storage)
+    back = read_bag(path, cfg)
+    assert back.controller == "anmpc" and back.joints == log.joints
+    for name in SHAPES:
+        assert np.array_equal(getattr(back, name), getattr(log, name)), name
+
+
+def test_bag_holds_the_topic_table(cfg, ref, tmp_path):
+    log = synthetic(cfg, ref)
+    path = write_bag(log, tmp_path / "run", reference=ref)
+    with Reader(path) as r:
+        topics = {c.topic: c.msgtype for c in r.connections}
+        counts = {c.topic: c.msgcount for c in r.connections}
+        stamps = {}
+        for c, ns, _ in r.messages():
+            stamps.setdefault(c.topic, []).append(ns)
+    expected = {t: ty for t, (ty, _) in tp.TOPICS.items() if t != tp.DIAGNOSTICS}
+    assert topics == expected
+    assert counts.pop(tp.REFERENCE_TRAJECTORY) == 1 and set(counts.values()) == {N}
+    tick_ns = [round(t * 1e9) for t in log.t]
+    assert all(v == tick_ns for k, v in stamps.items() if k != tp.REFERENCE_TRAJECTORY)
+    with Reader(path) as r:
+        conn = next(c for c in r.connections if c.topic == tp.REFERENCE_TRAJECTORY)
+        raw = next(r.messages(connections=[conn]))[2]
+    traj = typestore().deserialize_cdr(raw, conn.msgtype)
+    joints, t, pos, _ = m.trajectory_arrays(traj)
+    assert joints == tuple(cfg.joints) and len(t) == len(ref) and np.array_equal(pos, ref.strokes)
+
+
+def test_optional_fields_absent(cfg, ref, tmp_path):
+    log = synthetic(cfg, ref, optional=("valve_currents",))
+    back = read_bag(write_bag(log, tmp_path / "lean"), cfg)
+    assert np.array_equal(back.valve_currents, log.valve_currents) and np.array_equal(back.strokes, log.strokes)
+    for name in ("est", "chamber_pressures", "solve_ms", "status", "tip", "ref_tip", "load_pressures",
+                 "ref_velocities", "disturbance", "model_inputs"):
+        assert getattr(back, name) is None, name
+
+
+def _record(path, plugin, streams):
+    """Write a bag like `ros2 bag record`: streams = {topic: [(log_ns, fields)]}."""
+    store = typestore()
+    with Writer(path, version=9, storage_plugin=plugin) as w:
+        conns = {t: w.add_connection(t, tp.TOPICS[t][0], typestore=store) for t in streams}
+        items = sorted((ns, t, f) for t, rows in streams.items() for ns, f in rows)
+        for ns, t, f in items:
+            ty = tp.TOPICS[t][0]
+            w.write(conns[t], ns, store.serialize_cdr(build_message(store, ty, f), ty))
+
+
+@pytest.mark.parametrize("plugin", [StoragePlugin.MCAP, StoragePlugin.SQLITE3])
+def test_recorded_bag_pairs_latest_cylinder_state(cfg, ref, tmp_path, plugin):
+    t0 = 1_700_000_000_000_000_000  # wall-clock stamps
+    ts = 10_000_000
+    n = 20
+    ref_rows, cyl_rows, valve_rows = [], [], []
+    for k in range(n):
+        stamp = t0 + k * ts
+        ref_rows.append((stamp + 300_000, m.reference_fields(stamp, cfg.joints, ref.strokes[k],
+                                                             ref.stroke_velocities[k])))
+        # the PLC bridge publishes 4 ms after each tick, from another node (its own stamps)
+        cyl_rows.append((stamp + 4_000_000, m.cylinder_state_fields(stamp + 3_900_000, ["arm", "boom", "bucket"],
+                                                                     [k + 0.2, k + 0.1, k + 0.3], [k, k, k])))
+        if k >= 5:
+            valve_rows.append((stamp + 200_000, m.joint_values_fields(cfg.joints, [k, -k, 0.5 * k])))
+    path = tmp_path / "recorded_anmpc"
+    _record(path, plugin, {tp.REFERENCE: ref_rows, tp.CYLINDER_STATES: cyl_rows, tp.VALVE_COMMAND: valve_rows})
+    log = read_bag(path, cfg)
+    assert log.controller == "recorded_anmpc"  # no controller recorded: the folder name
+    assert np.array_equal(log.t, (t0 + np.arange(n) * ts) / 1e9)
+    assert np.array_equal(log.ref_strokes, ref.strokes[:n])
+    assert np.all(np.isnan(log.strokes[0]))  # no cylinder state before the first reference
+    k = np.arange(1, n)
+    assert np.array_equal(log.strokes[1:, 0], k - 1 + 0.1)  # the one received 6.3 ms earlier, by name
+    assert np.array_equal(log.load_pressures[1:, 2], k - 1)
+    assert np.all(np.isnan(log.valve_currents[:5])) and np.array_equal(log.valve_currents[5:, 1], -np.arange(5, n))
+    assert log.est is None and log.tip is None
+
+
+def test_bad_bags(cfg, ref, tmp_path):
+    with pytest.raises(BagError, match="does not exist"):
+        read_bag(tmp_path / "nope", cfg)
+    path = tmp_path / "no_ref"
+    _record(path, StoragePlugin.MCAP, {tp.CYLINDER_STATES: [(0, m.cylinder_state_fields(0, cfg.joints, [0, 0, 0], []))]})
+    with pytest.raises(BagError, match="no /excavator/reference messages"):
+        read_bag(path, cfg)
+    store = typestore()
+    bad = tmp_path / "wrong_type"
+    with Writer(bad, version=9, storage_plugin=StoragePlugin.MCAP) as w:
+        c = w.add_connection(tp.REFERENCE, "geometry_msgs/msg/PointStamped", typestore=store)
+        f = m.point_stamped_fields(0, "x", 0, 0, 0)
+        w.write(c, 0, store.serialize_cdr(build_message(store, "geometry_msgs/msg/PointStamped", f),
+                                          "geometry_msgs/msg/PointStamped"))
+    with pytest.raises(BagError, match="has type geometry_msgs/msg/PointStamped, expected sensor_msgs/msg/JointState"):
+        read_bag(bad, cfg)
+    log = synthetic(cfg, ref, n=3)
+    write_bag(log, tmp_path / "once")
+    with pytest.raises(FileExistsError):
+        write_bag(log, tmp_path / "once")
+    with pytest.raises(ValueError, match="storage = 'bag'"):
+        write_bag(log, tmp_path / "other", storage="bag")

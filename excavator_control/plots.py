@@ -20,7 +20,7 @@ from .config import Config
 from .planner import tip_from_strokes
 from .runlog import RunLog
 
-REF_STYLE = {"color": "black", "linestyle": "--", "linewidth": 1.2, "label": "reference"}
+REF_STYLE = {"color": "black", "linestyle": "--", "linewidth": 1.2, "label": "reference", "zorder": 5}
 COLORS = ("tab:red", "tab:blue", "tab:green", "tab:orange", "tab:purple", "tab:brown")
 
 

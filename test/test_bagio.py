@@ -25,7 +25,8 @@ def synthetic(cfg, ref, n=N, optional=None, name="anmpc"):
         values = dict(ref_velocities=ref.stroke_velocities[k], load_pressures=rng.normal(0, 1e6, 3),
                       chamber_pressures=rng.uniform(0, 2e7, 6), est=rng.normal(0, 1, (3, 3)),
                       disturbance=rng.normal(0, 1e5, 3), valve_currents=rng.uniform(-1, 1, 3),
-                      model_inputs=rng.uniform(-0.7, 0.7, 3), solve_ms=rng.uniform(0.3, 3), status=rng.integers(0, 3, 3),
+                      model_inputs=rng.uniform(-0.7, 0.7, 3), solve_ms=rng.uniform(0.3, 3),
+                      status=rng.integers(0, 3, 3),
                       ref_tip=np.r_[ref.tip[k, :2], tip_from_strokes(ref.strokes[k], cfg)[2]],
                       tip=tip_from_strokes(y, cfg))
         b.append(ref.t[k], ref_strokes=ref.strokes[k], strokes=y, **{f: values[f] for f in b.names[3:]})
@@ -117,7 +118,8 @@ def test_bad_bags(cfg, ref, tmp_path):
     with pytest.raises(BagError, match="does not exist"):
         read_bag(tmp_path / "nope", cfg)
     path = tmp_path / "no_ref"
-    _record(path, StoragePlugin.MCAP, {tp.CYLINDER_STATES: [(0, m.cylinder_state_fields(0, cfg.joints, [0, 0, 0], []))]})
+    cyl = m.cylinder_state_fields(0, cfg.joints, [0, 0, 0], [])
+    _record(path, StoragePlugin.MCAP, {tp.CYLINDER_STATES: [(0, cyl)]})
     with pytest.raises(BagError, match="no /excavator/reference messages"):
         read_bag(path, cfg)
     store = typestore()

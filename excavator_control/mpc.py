@@ -200,7 +200,12 @@ class JointMpc:
         # constant: ADMM needs ~10x fewer iterations than on the raw, ill-conditioned Hessian.
         self._p_dense = np.eye(nz)
         self._p_dense[range(nm, nz), range(nm, nz)] = 2.0 * self.cfg.soft_constraint_quadratic_weight
-        self._a_phys = self._a_dense[:, :nm].copy()  # rows on the unwhitened ΔU
+        n_cols_rows = 2 * nm + 2 * n_state  # rows with entries in the ΔU columns
+        self._a_cols = self._a_dense[:n_cols_rows, :nm].copy()
+        self._ax_idx = np.arange(n_cols_rows * nm)
+        self._u_rows = self._a_dense[nm:2 * nm, :nm].copy()
+        self._g_scale = (self.du_max / self.half)[None, :, None]
+        self._w_eye = self.j.w * np.eye(nm)
         self._l_inv_t = np.eye(nm)
         self._qvec = np.zeros(nz)
         self._qvec[nm:] = self.rho
@@ -280,29 +285,32 @@ class JointMpc:
 
     def _load(self, xs, ss, du_lin, u_prev, ref):
         """Write eq. (21)/(27) for this tick into the OSQP problem (values only, no re-setup)."""
-        nm, n_state = self.nm, self.np * NX
+        nm = self.nm
         # Y = x̄1 + G z, with z the normalized ΔU, linearized around du_lin
-        g_all = ss * self.du_max  # (Np, 3, Nm)
         xbar = xs if du_lin is None else xs - ss @ du_lin  # predicted states at ΔU = 0
-        gy = g_all[:, 0, :]
+        gy = ss[:, 0, :] * self.du_max
         err = ref - xbar[:, 0]
-        hess = 2.0 * (self.q_n * gy.T @ gy + self.j.w * np.eye(nm))
-        grad = -2.0 * self.q_n * gy.T @ err
-        l_inv_t = _inv_chol_t(hess)  # z = L^-T v
+        hess = self.q_n * (gy.T @ gy)
+        hess += self._w_eye
+        grad = (-2.0 * self.q_n) * (gy.T @ err)
+        l_inv_t = _inv_chol_t(2.0 * hess)  # z = L^-T v
         self._l_inv_t = l_inv_t
         self._qvec[:nm] = l_inv_t.T @ grad
-        # normalized state rows: (x - centre)/half = xn + gn z
-        gn = (g_all / self.half[None, :, None]).reshape(n_state, nm)
-        xn = ((xbar - self.centre) / self.half).reshape(n_state)
-        self._a_phys[self._rows_state_up] = gn
-        self._a_phys[self._rows_state_lo] = gn
-        self._a_dense[:, :nm] = self._a_phys @ l_inv_t
+        # normalized state rows: (x - centre)/half = xn + gn z; whitened: gn L^-T
+        gw = (ss * self._g_scale).reshape(-1, nm) @ l_inv_t
+        xn = ((xbar - self.centre) / self.half).reshape(-1)
+        a = self._a_cols  # the ΔU columns of A, rows in order: Δu, u, state upper, state lower
+        a[:nm] = l_inv_t
+        a[nm:2 * nm] = self._u_rows @ l_inv_t
+        a[self._rows_state_up] = gw
+        a[self._rows_state_lo] = gw
         self._u[self._rows_state_up] = 1.0 - xn
         self._l[self._rows_state_lo] = -1.0 - xn
         # input bounds: -u_max <= u_prev + Σ Δu <= u_max, normalized by u_max
         self._l[nm:2 * nm] = -1.0 - u_prev / self.u_max
         self._u[nm:2 * nm] = 1.0 - u_prev / self.u_max
-        self.solver.update(q=self._qvec, l=self._l, u=self._u, Ax=self._a_dense[self._a_idx])
+        # the ΔU columns are the first entries of A's CSC data: update only those
+        self.solver.update(q=self._qvec, l=self._l, u=self._u, Ax=a.T.ravel(), Ax_idx=self._ax_idx)
         self._cost0 = self.q_n * float(err @ err)
 
 

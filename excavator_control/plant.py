@@ -70,7 +70,12 @@ def _rhs(a, ps, y, v, p, u, su, fc, s):
 
 
 class ExcavatorPlant:
-    """Boom, arm and bucket cylinders of eq. (9) under a :class:`~excavator_control.scenario.Scenario`."""
+    """Boom, arm and bucket cylinders of eq. (9) under a :class:`~excavator_control.scenario.Scenario`.
+
+    ``scenario=None`` is the ideal plant: the controller's model exactly (configured Ps), no noise,
+    delay or soil. ``initial_strokes`` ([m], cfg order or {joint: m}; default the scenario's, else
+    mid-stroke) start at rest with P_L = 0.
+    """
 
     def __init__(self, cfg: Config, scenario: Scenario | None = None, initial_strokes=None):
         self.cfg = cfg

@@ -38,6 +38,24 @@ NX = 3  # states per joint
 PRESSURE_FLOOR_FRACTION = 1e-3
 
 
+def eq9_rates(a, ps, y, v, p, u, su, fc, s):
+    """(dx2/dt, dx3/dt) of eq. (9) in plain floats, the true-sgn plant's right-hand side.
+
+    ``a`` = a1..a7, ``su`` = sgn(u), ``fc`` = Coulomb level a4 (+ soil), ``s`` = the friction sign
+    (sgn v, or held over an integrator substep). No flow once P_L reaches the supply pressure.
+    """
+    a1, a2, a3, _, a5, a6, a7 = a
+    q = ps - su * p
+    if q < 0.0:
+        q = 0.0
+    return (-a1 * y - a2 * v + a3 * p - fc * s,
+            -a5 * v - a6 * p + a7 * math.sqrt(q) * u)
+
+
+def _sgn(v: float) -> float:
+    return 1.0 if v > 0.0 else (-1.0 if v < 0.0 else 0.0)
+
+
 def _mv(m, v):
     return (m[0][0] * v[0] + m[0][1] * v[1] + m[0][2] * v[2],
             m[1][0] * v[0] + m[1][1] * v[1] + m[1][2] * v[2],
@@ -101,14 +119,12 @@ class CylinderModel:
         ``coulomb_extra`` adds Coulomb-type resistance [m/s^2] (soil); at x2 = 0 the friction is
         zero here, sticking is handled by the plant's integrator.
         """
-        x1, x2, x3 = float(x[0]), float(x[1]), float(x[2])
-        su = np.sign(u)
-        q = max(self.ps - su * x3, 0.0)  # no flow once P_L reaches the supply pressure
-        return np.array([
-            x2,
-            -self.a1 * x1 - self.a2 * x2 + self.a3 * (x3 - d) - (self.a4 + coulomb_extra) * np.sign(x2),
-            -self.a5 * x2 - self.a6 * x3 + self.a7 * np.sqrt(q) * u,
-        ])
+        y, v, p, u = float(x[0]), float(x[1]), float(x[2]), float(u)
+        args = (self.joint.a, self.ps, y, v)
+        rest = (u, _sgn(u), self.a4 + coulomb_extra, _sgn(v))
+        dv = eq9_rates(*args, p - d, *rest)[0]  # the force balance sees P_L - d ...
+        dp = eq9_rates(*args, p, *rest)[1]  # ... the orifice the true P_L
+        return np.array([v, dv, dp])
 
     def smooth_derivatives(self, x, u, d: float = 0.0) -> np.ndarray:
         """dx/dt of eq. (9) with sgn smoothed (the controller's model)."""

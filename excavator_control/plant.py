@@ -18,9 +18,9 @@ controller's model leaves out:
 * sensors (§4.1): strokes and the six chamber pressures with seeded Gaussian noise and CAN
   quantization, P_L from the noisy chambers, delivered ``delay_ticks`` samples late.
 
-Integration: classic RK4 on ``SUBSTEPS`` = 10 substeps per Ts (1 ms at Ts = 10 ms). For speed the
-RK4 loop evaluates eq. (9) in scalar floats (:func:`_rhs`), written term for term like
-``CylinderModel.derivatives`` and tested to be bit-identical to it.
+Integration: classic RK4 on ``SUBSTEPS`` = 10 substeps per Ts (1 ms at Ts = 10 ms). The RK4 loop
+evaluates eq. (9) in scalar floats with :func:`excavator_control.hydraulics.eq9_rates`, the same
+function behind ``CylinderModel.derivatives``.
 """
 from __future__ import annotations
 
@@ -32,7 +32,7 @@ import numpy as np
 
 from .config import Config
 from .deadzone import apply_dead_zone
-from .hydraulics import CylinderModel, chamber_pressures, load_pressure
+from .hydraulics import CylinderModel, _sgn, chamber_pressures, eq9_rates, load_pressure
 from .scenario import Scenario
 
 SUBSTEPS = 10  # RK4 substeps per sample time (<= 1 ms at Ts = 10 ms)
@@ -50,23 +50,6 @@ class Measurement:
     p_piston: np.ndarray  # (3,) Pa
     p_rod: np.ndarray  # (3,) Pa
     load_pressure: np.ndarray  # (3,) Pa, p_piston - area_ratio * p_rod of the readings
-
-
-def _sign(v: float) -> float:
-    return 1.0 if v > 0.0 else (-1.0 if v < 0.0 else 0.0)
-
-
-def _rhs(a, ps, y, v, p, u, su, fc, s):
-    """Eq. (9) with Coulomb level ``fc`` = a4 + coulomb_extra and friction sign ``s`` (= sgn v).
-
-    Term for term ``CylinderModel.derivatives(x, u, 0, coulomb_extra)`` in floats; returns (dv, dp).
-    """
-    a1, a2, a3, _, a5, a6, a7 = a
-    q = ps - su * p
-    if q < 0.0:
-        q = 0.0
-    return (-a1 * y - a2 * v + a3 * p - fc * s,
-            -a5 * v - a6 * p + a7 * math.sqrt(q) * u)
 
 
 class ExcavatorPlant:
@@ -206,7 +189,7 @@ class ExcavatorPlant:
         for n in range(len(self.joints)):
             a = self._a[n]
             u = float(u_all[n])
-            su = _sign(u)
+            su = _sgn(u)
             fc = a[3] + float(extra[n])
             lo, hi = self._limits[n]
             y, v, p = self._x[n]
@@ -246,21 +229,21 @@ def _substep(a, ps, y, v, p, u, su, fc, h, lo, hi):
         drive = -a1 * y + a3 * p  # acceleration at rest without friction
         blocked = (y >= hi and drive > 0.0) or (y <= lo and drive < 0.0)
         if blocked or abs(drive) <= fc:  # stuck: only the pressure evolves (v = 0)
-            k1 = _rhs(a, ps, y, 0.0, p, u, su, fc, 0.0)[1]
-            k2 = _rhs(a, ps, y, 0.0, p + 0.5 * h * k1, u, su, fc, 0.0)[1]
-            k3 = _rhs(a, ps, y, 0.0, p + 0.5 * h * k2, u, su, fc, 0.0)[1]
-            k4 = _rhs(a, ps, y, 0.0, p + h * k3, u, su, fc, 0.0)[1]
+            k1 = eq9_rates(a, ps, y, 0.0, p, u, su, fc, 0.0)[1]
+            k2 = eq9_rates(a, ps, y, 0.0, p + 0.5 * h * k1, u, su, fc, 0.0)[1]
+            k3 = eq9_rates(a, ps, y, 0.0, p + 0.5 * h * k2, u, su, fc, 0.0)[1]
+            k4 = eq9_rates(a, ps, y, 0.0, p + h * k3, u, su, fc, 0.0)[1]
             return y, 0.0, p + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
         s = 1.0 if drive > 0.0 else -1.0  # breakaway: motion starts along the driving force
     else:
         s = 1.0 if v > 0.0 else -1.0
-    dv1, dp1 = _rhs(a, ps, y, v, p, u, su, fc, s)
+    dv1, dp1 = eq9_rates(a, ps, y, v, p, u, su, fc, s)
     v2, p2 = v + 0.5 * h * dv1, p + 0.5 * h * dp1
-    dv2, dp2 = _rhs(a, ps, y + 0.5 * h * v, v2, p2, u, su, fc, s)
+    dv2, dp2 = eq9_rates(a, ps, y + 0.5 * h * v, v2, p2, u, su, fc, s)
     v3, p3 = v + 0.5 * h * dv2, p + 0.5 * h * dp2
-    dv3, dp3 = _rhs(a, ps, y + 0.5 * h * v2, v3, p3, u, su, fc, s)
+    dv3, dp3 = eq9_rates(a, ps, y + 0.5 * h * v2, v3, p3, u, su, fc, s)
     v4, p4 = v + h * dv3, p + h * dp3
-    dv4, dp4 = _rhs(a, ps, y + h * v3, v4, p4, u, su, fc, s)
+    dv4, dp4 = eq9_rates(a, ps, y + h * v3, v4, p4, u, su, fc, s)
     y_new = y + h / 6.0 * (v + 2.0 * v2 + 2.0 * v3 + v4)
     v_new = v + h / 6.0 * (dv1 + 2.0 * dv2 + 2.0 * dv3 + dv4)
     p_new = p + h / 6.0 * (dp1 + 2.0 * dp2 + 2.0 * dp3 + dp4)

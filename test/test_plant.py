@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 
 from excavator_control.hydraulics import CylinderModel
-from excavator_control.plant import SUBSTEPS, ExcavatorPlant, _rhs
+from excavator_control.hydraulics import eq9_rates as _rhs
+from excavator_control.plant import SUBSTEPS, ExcavatorPlant
 from excavator_control.planner import plan
 from excavator_control.scenario import Scenario, load_scenario
 

@@ -330,15 +330,20 @@ def config_from_params(flat: Mapping[str, Any], nodes: Mapping[str, Any] | None 
     )
 
 
-def read_params_file(path: str | os.PathLike) -> tuple[dict[str, Any], dict[str, dict[str, Any]]]:
-    """Read a ROS 2 params file -> (flat shared "/**" parameters, {node: nested parameters})."""
+def read_yaml(path: str | os.PathLike, what: str, error: type[Exception] = ConfigError) -> Any:
+    """Parse one YAML file; an unreadable or malformed file raises ``error`` naming ``what`` and the path."""
     try:
         with open(path, encoding="utf-8") as f:
-            doc = yaml.safe_load(f)
+            return yaml.safe_load(f)
     except OSError as e:
-        raise ConfigError(f"cannot read config file {path}: {e}") from e
+        raise error(f"cannot read {what} file {path}: {e}") from e
     except yaml.YAMLError as e:
-        raise ConfigError(f"config file {path} is not valid YAML: {e}") from e
+        raise error(f"{what} file {path} is not valid YAML: {e}") from e
+
+
+def read_params_file(path: str | os.PathLike) -> tuple[dict[str, Any], dict[str, dict[str, Any]]]:
+    """Read a ROS 2 params file -> (flat shared "/**" parameters, {node: nested parameters})."""
+    doc = read_yaml(path, "config", ConfigError)
     if not isinstance(doc, dict):
         raise ConfigError(f"config file {path} must map node names to 'ros__parameters'")
     sections = {}

@@ -24,10 +24,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 from scipy.interpolate import make_interp_spline
 
-from .config import LINKS, Config, package_share
+from .config import LINKS, Config, package_share, read_yaml
 from .hydraulics import CylinderModel
 from .kinematics import Kinematics
 from .linkage import linkage_from_config
@@ -154,13 +153,7 @@ def default_trajectory_path() -> Path:
 def load_waypoints(path: str | os.PathLike | None = None) -> Waypoints:
     """Read and validate a waypoint file (module docstring); default the installed typical excavation."""
     path = Path(path) if path is not None else default_trajectory_path()
-    try:
-        with open(path, encoding="utf-8") as f:
-            doc = yaml.safe_load(f)
-    except OSError as e:
-        raise PlannerError(f"cannot read trajectory file {path}: {e}") from e
-    except yaml.YAMLError as e:
-        raise PlannerError(f"trajectory file {path} is not valid YAML: {e}") from e
+    doc = read_yaml(path, "trajectory", PlannerError)
     return _waypoints_from_doc(doc, str(path))
 
 

@@ -27,9 +27,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
 
-import yaml
 
-from .config import JOINTS, package_share
+from .config import JOINTS, package_share, read_yaml
 
 PARAMS = ("a1", "a2", "a3", "a4", "a5", "a6", "a7")
 
@@ -176,11 +175,5 @@ def default_scenario_path() -> Path:
 def load_scenario(path: str | os.PathLike | None = None) -> Scenario:
     """Read and validate a scenario file (default: the installed ``config/scenarios/nominal.yaml``)."""
     path = Path(path) if path is not None else default_scenario_path()
-    try:
-        with open(path, encoding="utf-8") as f:
-            doc = yaml.safe_load(f)
-    except OSError as e:
-        raise ScenarioError(f"cannot read scenario file {path}: {e}") from e
-    except yaml.YAMLError as e:
-        raise ScenarioError(f"scenario file {path} is not valid YAML: {e}") from e
+    doc = read_yaml(path, "scenario", ScenarioError)
     return scenario_from_dict(doc, str(path))

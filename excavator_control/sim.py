@@ -131,9 +131,6 @@ def parse_args(argv=None):
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    from .metrics import format_table5  # noqa: PLC0415
-    from .report import report_logs  # noqa: PLC0415 - matplotlib only when reporting
-
     cfg = load_config(args.config)
     reference = plan(cfg, args.trajectory)
     check_feasibility(reference, cfg)  # refuse before anything moves
@@ -149,9 +146,13 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     if args.jobs > 1 and len(jobs) > 1:
         with ProcessPoolExecutor(max_workers=min(args.jobs, len(jobs))) as pool:
-            results = list(pool.map(_run_one, jobs))
+            futures = [pool.submit(_run_one, j) for j in jobs]
+            from .report import report_logs  # noqa: PLC0415 - matplotlib loads while the workers run
+            results = [f.result() for f in futures]
     else:
         results = [_run_one(j) for j in jobs]
+    from .metrics import format_table5  # noqa: PLC0415
+    from .report import report_logs  # noqa: PLC0415,F811
     logs = {kind: log for kind, log, _ in results}
     simulated = sum(len(log) for log in logs.values()) * cfg.sample_time_s
     metrics = report_logs(logs, cfg, out, plots=not args.no_plots)

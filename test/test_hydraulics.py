@@ -126,3 +126,10 @@ def test_bad_model_arguments(cfg):
         CylinderModel(j, 2e7, 0.01, substeps=0)
     with pytest.raises(ValueError, match="ts"):
         CylinderModel(dataclasses.replace(j), 2e7, float("nan"))
+
+
+def test_selfcheck_passes_on_the_installed_config(capsys):
+    from excavator_control.selfcheck import main
+    assert main([]) == 0
+    out = capsys.readouterr().out
+    assert "model core OK" in out and "bucket" in out

@@ -239,6 +239,9 @@ class JointMpc:
 
     def _solve(self, estimate, u_prev, ref):
         est = [float(v) for v in estimate]
+        if len(est) not in (NX, NX + 1):
+            raise ValueError(f"estimate = {estimate!r} is invalid: allowed [stroke, velocity, load pressure]"
+                             " or those plus the disturbance")
         if not (all(map(math.isfinite, est)) and math.isfinite(u_prev) and np.isfinite(ref).all()):
             return self._fail(u_prev, "non_finite")
         x0 = est[:NX]

@@ -140,6 +140,8 @@ def test_non_finite_estimate_never_reaches_the_valve(cfg):
     c.update(np.array([0.1, np.inf, 0.0]), 0.05, np.full(10, 0.2))
     assert c.last_info.status == Status.ZEROED and c.last_input == 0.0
     assert c.failures["non_finite"] == 2
+    with pytest.raises(ValueError, match="estimate"):
+        c.update([0.1, 0.0], 0.0, np.full(10, 0.2))
 
 
 def test_bad_kind_is_refused(cfg):

@@ -711,4 +711,20 @@ def flat_strings(values: Mapping[str, Any]) -> dict[str, str]:
     return out
 
 
+def params_files(argv) -> list[str]:
+    """The ``--params-file`` arguments inside the ``--ros-args`` sections of ``argv`` (sil_bus hands
+    them to its PLC node, which cannot take the process's global arguments)."""
+    out, in_ros, it = [], False, iter(list(argv or []))
+    for a in it:
+        if a == "--ros-args":
+            in_ros = True
+        elif a == "--":
+            in_ros = False
+        elif in_ros and a == "--params-file":
+            path = next(it, None)
+            if path is not None:
+                out.append(path)
+    return out
+
+
 __all__ = [n for n in dir() if not n.startswith("_")]

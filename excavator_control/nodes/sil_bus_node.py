@@ -16,24 +16,10 @@ import sys
 
 from rclpy.executors import SingleThreadedExecutor
 
+from ..node_logic import params_files
 from .can_bridge_node import CanBridgeNode
 from .common import run
 from .plc_sim_node import PlcSimNode
-
-
-def params_files(argv) -> list[str]:
-    """The ``--params-file`` arguments inside the ``--ros-args`` sections of ``argv``."""
-    out, in_ros, it = [], False, iter(list(argv or []))
-    for a in it:
-        if a == "--ros-args":
-            in_ros = True
-        elif a == "--":
-            in_ros = False
-        elif in_ros and a == "--params-file":
-            path = next(it, None)
-            if path is not None:
-                out.append(path)
-    return out
 
 
 def build(argv=None):

@@ -30,7 +30,7 @@ setup(
         "numpy>=1.24", "scipy>=1.10", "PyYAML>=6", "python-can>=4.2", "matplotlib>=3.6",
         "osqp>=1.0,<2", "filterpy>=1.4.5", "cantools>=39", "rosbags>=0.10",
     ],
-    extras_require={"test": ["pytest>=7,<8", "hypothesis>=6"]},
+    extras_require={"test": ["pytest>=7,<8", "hypothesis>=6", "pytest-timeout>=2"]},
     zip_safe=True,
     maintainer="excavator_control maintainers",
     maintainer_email="founding-engineer@excavator-control.local",

@@ -32,6 +32,13 @@ KEEPALIVE_PERIODS = 1.5
 class CanBridgeNode(LifecycleNode):
     def __init__(self, name: str = "can_bridge", bus_factory=None, **kwargs):
         super().__init__(name, **kwargs)
+        try:
+            self._setup(bus_factory=bus_factory)
+        except BaseException:
+            self.destroy_node()  # a half-built node would keep its DDS participant alive
+            raise
+
+    def _setup(self, bus_factory) -> None:
         self.params = NodeParameters(self, "can_bridge")
         self.cfg = config_from_values(self.params.values, "can_bridge")
         self.joints = list(self.cfg.joints)

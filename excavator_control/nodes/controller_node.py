@@ -34,6 +34,13 @@ ZERO_REPEATS = 3  # zero commands sent on deactivate/shutdown (one may be lost o
 class ControllerNode(LifecycleNode):
     def __init__(self, name: str = "controller", **kwargs):
         super().__init__(name, **kwargs)
+        try:
+            self._setup()
+        except BaseException:
+            self.destroy_node()  # a half-built node would keep its DDS participant alive
+            raise
+
+    def _setup(self) -> None:
         self.params = NodeParameters(self, "controller", validator=self._validate, on_change=self._changed)
         self.cfg = config_from_values(self.params.values, "controller")
         self.joints = list(self.cfg.joints)

@@ -31,6 +31,13 @@ from .common import Diagnostics, NodeParameters, now_ns, qos_for, run, to_msg
 class EstimatorNode(Node):
     def __init__(self, name: str = "estimator", **kwargs):
         super().__init__(name, **kwargs)
+        try:
+            self._setup()
+        except BaseException:
+            self.destroy_node()  # a half-built node would keep its DDS participant alive
+            raise
+
+    def _setup(self) -> None:
         self.params = NodeParameters(self, "estimator", on_change=self._changed)
         self._build()
         self.pub_est = self.create_publisher(JointState, tp.STATE_ESTIMATE, qos_for(tp.STATE_ESTIMATE))

@@ -40,6 +40,13 @@ READY_WINDOW_S = 1.0
 class PlannerNode(Node):
     def __init__(self, name: str = "planner", **kwargs):
         super().__init__(name, **kwargs)
+        try:
+            self._setup()
+        except BaseException:
+            self.destroy_node()  # a half-built node would keep its DDS participant alive
+            raise
+
+    def _setup(self) -> None:
         self.params = NodeParameters(self, "planner", on_change=self._changed)
         self._dirty = False
         try:

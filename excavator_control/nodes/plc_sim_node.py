@@ -25,6 +25,13 @@ class PlcSimNode(Node):
     def __init__(self, name: str = "plc_sim", *, bus=None, interface: str | None = None,
                  channel: str | None = None, **kwargs):
         super().__init__(name, **kwargs)
+        try:
+            self._setup(bus=bus, interface=interface, channel=channel)
+        except BaseException:
+            self.destroy_node()  # a half-built node would keep its DDS participant alive
+            raise
+
+    def _setup(self, bus, interface, channel) -> None:
         import can
 
         from ..planner import PlannerError, plan

@@ -11,9 +11,11 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import multiprocessing
 import os
 import shutil
 import sys
+import threading
 import time
 from concurrent.futures import ProcessPoolExecutor
 from datetime import datetime
@@ -145,7 +147,9 @@ def main(argv=None) -> int:
     jobs = [(cfg.path, args.trajectory, args.scenario, args.seed, k, bag_dir) for k in args.kinds]
     t0 = time.perf_counter()
     if args.jobs > 1 and len(jobs) > 1:
-        with ProcessPoolExecutor(max_workers=min(args.jobs, len(jobs))) as pool:
+        # fork is fast, but only safe from a single-threaded process (e.g. no DDS threads around)
+        ctx = multiprocessing.get_context("fork" if threading.active_count() == 1 else "spawn")
+        with ProcessPoolExecutor(max_workers=min(args.jobs, len(jobs)), mp_context=ctx) as pool:
             futures = [pool.submit(_run_one, j) for j in jobs]
             from .report import report_logs  # noqa: PLC0415 - matplotlib loads while the workers run
             results = [f.result() for f in futures]

@@ -97,43 +97,54 @@ def record_command(bag_dir: str, controller: str, stamp: str | None = None) -> l
             "--custom-data", f"excavator_control.controller={controller}", "--topics", *TOPICS]
 
 
-def _stack(context, *args, **kwargs) -> list:
-    get = lambda name: LaunchConfiguration(name).perform(context)  # noqa: E731
-    params_file, controller, trajectory = get("params_file"), get("controller"), get("trajectory")
-    iface, channel, sim = get("can_interface"), get("can_channel"), get("sim") == "true"
-    activate, record, scenario = get("activate") == "true", get("record") == "true", get("scenario")
-    if not os.path.isfile(params_file):
-        raise RuntimeError(f"params_file {params_file!r} does not exist")
+def plan_stack(args: dict) -> dict:
+    """What to start for the launch arguments ``args`` (strings, as launch gives them), without
+    launch objects: {"nodes": [{executable, name, lifecycle, parameters: [file | dict, ...]}],
+    "record": cmd or None, "activate": bool, "notes": [str]}."""
+    params_file, controller, trajectory = args["params_file"], args["controller"], args["trajectory"]
+    iface, channel, sim = args["can_interface"], args["can_channel"], args["sim"] == "true"
+    scenario = args.get("scenario", "")
     bus = {"interface": iface, "channel": channel}
-    actions: list = []
-
+    notes = []
     in_process_plc = sim and iface == "virtual"
     bridge_params = [params_file, bus]
-    if in_process_plc:
+    if in_process_plc:  # sil_bus hands its params files to its PLC node: put the PLC's overrides in one
         bridge_params = [params_file, _plc_params_file(trajectory, scenario), bus]
     elif iface == "virtual":
-        actions.append(LogInfo(msg="can_interface:=virtual without sim: nothing answers on the bus"
-                                   " (use sim.launch.py for the in-process simulated PLC)"))
-    bridge = LifecycleNode(package=PACKAGE, executable="sil_bus" if in_process_plc else "can_bridge",
-                           name="can_bridge", namespace="", output="screen", parameters=bridge_params)
+        notes.append("can_interface:=virtual without sim: nothing answers on the bus"
+                     " (use sim.launch.py for the in-process simulated PLC)")
+    nodes = [{"executable": "sil_bus" if in_process_plc else "can_bridge", "name": "can_bridge", "lifecycle": True,
+              "parameters": bridge_params}]
     if sim and not in_process_plc:
-        actions.append(Node(package=PACKAGE, executable="plc_sim", name="plc_sim", namespace="", output="screen",
-                            parameters=[params_file, {**bus, "trajectory_file": trajectory,
-                                                      "scenario_file": scenario}]))
-    ctrl = LifecycleNode(package=PACKAGE, executable="controller", name="controller", namespace="", output="screen",
-                         parameters=[params_file, {"controller_type": controller}])
-    actions += [
-        bridge,
-        Node(package=PACKAGE, executable="estimator", name="estimator", namespace="", output="screen",
-             parameters=[params_file]),
-        ctrl,
-        Node(package=PACKAGE, executable="planner", name="planner", namespace="", output="screen",
-             parameters=[params_file, {"trajectory_file": trajectory}]),
+        nodes.append({"executable": "plc_sim", "name": "plc_sim", "lifecycle": False,
+                      "parameters": [params_file, {**bus, "trajectory_file": trajectory, "scenario_file": scenario}]})
+    nodes += [
+        {"executable": "estimator", "name": "estimator", "lifecycle": False, "parameters": [params_file]},
+        {"executable": "controller", "name": "controller", "lifecycle": True,
+         "parameters": [params_file, {"controller_type": controller}]},
+        {"executable": "planner", "name": "planner", "lifecycle": False,
+         "parameters": [params_file, {"trajectory_file": trajectory}]},
     ]
-    if activate:
-        actions += _activate(bridge) + _activate(ctrl)
-    if record:
-        cmd = record_command(get("bag_dir"), controller)
+    record = record_command(args.get("bag_dir", "runs"), controller) if args.get("record") == "true" else None
+    return {"nodes": nodes, "record": record, "activate": args.get("activate", "true") == "true", "notes": notes}
+
+
+def _stack(context, *args, **kwargs) -> list:
+    names = [a.name for a in arguments(False)]
+    values = {n: LaunchConfiguration(n).perform(context) for n in names}
+    if not os.path.isfile(values["params_file"]):
+        raise RuntimeError(f"params_file {values['params_file']!r} does not exist")
+    plan = plan_stack(values)
+    actions: list = [LogInfo(msg=n) for n in plan["notes"]]
+    for spec in plan["nodes"]:
+        cls = LifecycleNode if spec["lifecycle"] else Node
+        node = cls(package=PACKAGE, executable=spec["executable"], name=spec["name"], namespace="", output="screen",
+                   parameters=spec["parameters"])
+        actions.append(node)
+        if spec["lifecycle"] and plan["activate"]:
+            actions += _activate(node)
+    if plan["record"]:
+        cmd = plan["record"]
         actions += [LogInfo(msg=f"recording to {cmd[6]}"), ExecuteProcess(cmd=cmd, output="screen")]
     return actions
 

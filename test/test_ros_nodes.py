@@ -326,3 +326,79 @@ def test_planner_refuses_an_infeasible_trajectory(ros, tmp_path):
     fast.write_text("waypoints:\n  - {t: 0.0, x: 3.05, z: 0.5, psi: -1.6}\n  - {t: 0.5, x: 2.2, z: -0.4, psi: -2.9}\n")
     with pytest.raises(StartupError, match="refuses to start"):
         PlannerNode(context=ros.context, parameter_overrides=[Parameter("trajectory_file", value=str(fast))])
+
+
+# -- launch files --------------------------------------------------------------------------------
+def _launch_module():
+    import importlib.util
+    from pathlib import Path
+
+    pytest.importorskip("launch_ros", reason="ROS 2 launch_ros is not available")
+    path = Path(__file__).resolve().parent.parent / "launch" / "excavator.launch.py"
+    spec = importlib.util.spec_from_file_location("excavator_launch_under_test", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _launch_graph(sim, **args):
+    """{executable: merged dict parameters}, the record command, the plan, for launch arguments."""
+    from launch import LaunchContext
+
+    mod = _launch_module()
+    ctx = LaunchContext()
+    values = {a.name: "".join(s.perform(ctx) for s in a.default_value) for a in mod.arguments(sim)}
+    values.update(args)
+    plan = mod.plan_stack(values)
+    nodes = {}
+    for n in plan["nodes"]:
+        merged = {}
+        for p in n["parameters"]:
+            merged.update(p if isinstance(p, dict) else {"__files__": merged.get("__files__", []) + [p]})
+        nodes[n["executable"]] = merged
+    return nodes, plan["record"], plan
+
+
+def test_launch_files_start_the_right_nodes():
+    import yaml
+
+    from excavator_control.config import default_config_path
+    from excavator_control.topics import TOPICS
+
+    nodes, record, plan = _launch_graph(False)  # the machine
+    assert set(nodes) == {"can_bridge", "estimator", "controller", "planner"} and record is None
+    assert [n["name"] for n in plan["nodes"] if n["lifecycle"]] == ["can_bridge", "controller"] and plan["activate"]
+    assert nodes["can_bridge"]["interface"] == "socketcan" and nodes["can_bridge"]["channel"] == "can0"
+    assert nodes["controller"]["controller_type"] == "anmpc"
+    assert nodes["estimator"]["__files__"] == [str(default_config_path())]
+
+    nodes, record, plan = _launch_graph(True, trajectory="/t.yaml")  # sim default: one process, virtual bus
+    assert set(nodes) == {"sil_bus", "estimator", "controller", "planner"}
+    assert nodes["sil_bus"]["interface"] == "virtual" and nodes["sil_bus"]["channel"] == "vcan0"
+    plc_file = nodes["sil_bus"]["__files__"][1]
+    assert yaml.safe_load(open(plc_file))["plc_sim"]["ros__parameters"]["trajectory_file"] == "/t.yaml"
+    os.unlink(plc_file)
+
+    nodes, record, plan = _launch_graph(True, can_interface="socketcan", can_channel="vcan0", controller="lmpc",
+                                        trajectory="/x.yaml", record="true", bag_dir="/tmp/bags", activate="false")
+    assert set(nodes) == {"plc_sim", "can_bridge", "estimator", "controller", "planner"}
+    assert nodes["plc_sim"]["channel"] == nodes["can_bridge"]["channel"] == "vcan0"
+    assert nodes["plc_sim"]["interface"] == nodes["can_bridge"]["interface"] == "socketcan"
+    assert nodes["plc_sim"]["trajectory_file"] == nodes["planner"]["trajectory_file"] == "/x.yaml"
+    assert nodes["controller"]["controller_type"] == "lmpc" and not plan["activate"]
+    assert record[:6] == ["ros2", "bag", "record", "-s", "mcap", "-o"]
+    stamp = record[6].rsplit("excavator_", 1)[1]
+    assert record[6].startswith("/tmp/bags/excavator_") and len(stamp) == 15 and stamp[8] == "_"
+    assert set(TOPICS) <= set(record) and "excavator_control.controller=lmpc" in record
+    assert mod_activation_actions()
+
+
+def mod_activation_actions():
+    """The lifecycle activation of the launch file: configure now, activate on 'inactive'."""
+    from launch.actions import EmitEvent, RegisterEventHandler
+    from launch_ros.actions import LifecycleNode
+
+    mod = _launch_module()
+    node = LifecycleNode(package="excavator_control", executable="controller", name="controller", namespace="")
+    acts = mod._activate(node)
+    return isinstance(acts[0], RegisterEventHandler) and isinstance(acts[1], EmitEvent)

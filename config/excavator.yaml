@@ -128,7 +128,8 @@ estimator:
 planner:
   ros__parameters:
     trajectory_file: ""                 # empty: the installed config/trajectories/typical_excavation.yaml
-    autostart: true
+    autostart: true                     # start once measurements, estimates and commands flow
+    start_delay_s: 1.0                  # the trajectory starts this long after ~/start
 
 can_bridge:
   ros__parameters:
@@ -201,6 +202,8 @@ plc_sim:
     rate_hz: 100.0                      # sensor frames (one scan cycle) per second
     watchdog_timeout_s: 0.05            # no valid command for this long -> valves zero, FaultWatchdog
     scenario_file: ""                   # empty: the installed config/scenarios/nominal.yaml
+    start_at_trajectory: true           # the simulated machine starts at the trajectory's first sample
+    trajectory_file: ""                 # empty: the installed typical excavation
     # Extra sensor noise added by the PLC (std per sample); the scenario's noise block is the usual
     # place for sensor noise, these are for plants without one.
     stroke_noise_std_m: 0.0

@@ -24,7 +24,6 @@ function behind ``CylinderModel.derivatives``.
 """
 from __future__ import annotations
 
-import math
 from collections import deque
 from dataclasses import dataclass, replace
 

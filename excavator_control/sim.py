@@ -19,6 +19,7 @@ import threading
 import time
 from concurrent.futures import ProcessPoolExecutor
 from datetime import datetime
+from importlib import import_module
 from pathlib import Path
 
 import numpy as np
@@ -151,12 +152,12 @@ def main(argv=None) -> int:
         ctx = multiprocessing.get_context("fork" if threading.active_count() == 1 else "spawn")
         with ProcessPoolExecutor(max_workers=min(args.jobs, len(jobs)), mp_context=ctx) as pool:
             futures = [pool.submit(_run_one, j) for j in jobs]
-            from .report import report_logs  # noqa: PLC0415 - matplotlib loads while the workers run
+            import_module(".report", __package__)  # matplotlib loads while the workers run
             results = [f.result() for f in futures]
     else:
         results = [_run_one(j) for j in jobs]
     from .metrics import format_table5  # noqa: PLC0415
-    from .report import report_logs  # noqa: PLC0415,F811
+    from .report import report_logs  # noqa: PLC0415 - matplotlib only when reporting
     logs = {kind: log for kind, log, _ in results}
     simulated = sum(len(log) for log in logs.values()) * cfg.sample_time_s
     metrics = report_logs(logs, cfg, out, plots=not args.no_plots)

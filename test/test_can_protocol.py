@@ -1,18 +1,16 @@
 """The DBC codec: layout, CRC, unit mapping, round trips, receive checks, and a 10^5-frame fuzz."""
-import math
 import random
 
 import can
 import cantools
 import numpy as np
 import pytest
-import yaml
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from excavator_control import can_protocol as P
 from excavator_control.can_bridge import CanBridge
-from excavator_control.config import JOINTS, ConfigError, default_config_path
+from excavator_control.config import JOINTS, ConfigError
 
 PROTOCOL_KEYS = ("dbc_file", "frames", "frame_ids", "signals")
 

@@ -1,12 +1,10 @@
 """ANMPC / LMPC / NMPC: prediction (eq. 12-20 done right), QP (eq. 21/27), fail-safe, closed loop."""
-import dataclasses
-
 import numpy as np
 import osqp
 import pytest
 
 from excavator_control.deadzone import model_input
-from excavator_control.mpc import JointMpc, LinearPredictor, MachineController, NonlinearPredictor, Status
+from excavator_control.mpc import JointMpc, LinearPredictor, MachineController, Status
 from excavator_control.plant import ExcavatorPlant
 from excavator_control.scenario import Scenario
 
@@ -155,8 +153,7 @@ def test_bad_kind_is_refused(cfg):
 def closed_loop(cfg, kinds, n=600, switch_at=None, reference=None, scenario=None):
     """All three joints on the exact plant (true sgn, dead zone, stick, end stops), true state fed
     back; a smooth sinusoidal stroke reference within every joint's reachable speed."""
-    scenario = scenario or Scenario(seed=0, noise_stroke_m=0.0, noise_pressure_pa=0.0) \
-        if "noise_stroke_m" in Scenario.__dataclass_fields__ else scenario or Scenario()
+    scenario = scenario or Scenario()  # the ideal plant: noise-free sensors, no mismatch
     t = np.arange(n + 20) * cfg.sample_time_s
     refs = []
     for name in cfg.joints:

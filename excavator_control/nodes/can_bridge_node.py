@@ -24,7 +24,7 @@ from std_msgs.msg import Float64MultiArray
 from .. import messages as m
 from .. import topics as tp
 from ..node_logic import RateMeter, bridge_level, config_from_values, node_values, sample_arrays
-from .common import Diagnostics, NodeParameters, now_ns, qos_for, run, to_msg
+from .common import Diagnostics, NodeParameters, now_ns, qos_for, run_main, setup_or_destroy, to_msg
 
 KEEPALIVE_PERIODS = 1.5
 
@@ -32,11 +32,7 @@ KEEPALIVE_PERIODS = 1.5
 class CanBridgeNode(LifecycleNode):
     def __init__(self, name: str = "can_bridge", bus_factory=None, **kwargs):
         super().__init__(name, **kwargs)
-        try:
-            self._setup(bus_factory=bus_factory)
-        except BaseException:
-            self.destroy_node()  # a half-built node would keep its DDS participant alive
-            raise
+        setup_or_destroy(self, lambda: self._setup(bus_factory=bus_factory))
 
     def _setup(self, bus_factory) -> None:
         self.params = NodeParameters(self, "can_bridge")
@@ -198,10 +194,7 @@ class CanBridgeNode(LifecycleNode):
 
 
 def main(args=None) -> int:
-    code = run(CanBridgeNode, args, name="can_bridge")
-    if code:
-        raise SystemExit(code)
-    return 0
+    return run_main(CanBridgeNode, args, name="can_bridge")
 
 
 if __name__ == "__main__":

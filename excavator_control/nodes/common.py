@@ -172,6 +172,24 @@ class Diagnostics:
 
 
 # -- main ----------------------------------------------------------------------------------------
+def setup_or_destroy(node, setup: Callable[[], None]) -> None:
+    """Run a node's setup; if it fails, destroy the node first: a half-built node would keep its
+    DDS participant (and threads) alive, which deadlocks later forks in the same process."""
+    try:
+        setup()
+    except BaseException:
+        node.destroy_node()
+        raise
+
+
+def run_main(factory, args=None, name: str = "", executor_cls=SingleThreadedExecutor) -> int:
+    """Console entry point around :func:`run`: a refused start exits non-zero."""
+    code = run(factory, args, executor_cls=executor_cls, name=name)
+    if code:
+        raise SystemExit(code)
+    return 0
+
+
 def run(factory: Callable[[], Any] | Callable[[], Iterable[Any]], args=None, executor_cls=SingleThreadedExecutor,
         name: str = "") -> int:
     """rclpy.init, build the node(s), spin until Ctrl-C / shutdown, clean up. Exit code: 0, or 1 if

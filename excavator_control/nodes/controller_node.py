@@ -26,7 +26,7 @@ from trajectory_msgs.msg import JointTrajectory
 from .. import messages as m
 from .. import topics as tp
 from ..node_logic import ControllerLoop, RateMeter, age_s, config_from_values, make_trajectory
-from .common import Diagnostics, NodeParameters, now_ns, qos_for, run, to_msg
+from .common import Diagnostics, NodeParameters, now_ns, qos_for, run_main, setup_or_destroy, to_msg
 
 ZERO_REPEATS = 3  # zero commands sent on deactivate/shutdown (one may be lost on a lossy link)
 
@@ -34,11 +34,7 @@ ZERO_REPEATS = 3  # zero commands sent on deactivate/shutdown (one may be lost o
 class ControllerNode(LifecycleNode):
     def __init__(self, name: str = "controller", **kwargs):
         super().__init__(name, **kwargs)
-        try:
-            self._setup()
-        except BaseException:
-            self.destroy_node()  # a half-built node would keep its DDS participant alive
-            raise
+        setup_or_destroy(self, self._setup)
 
     def _setup(self) -> None:
         self.params = NodeParameters(self, "controller", validator=self._validate, on_change=self._changed)
@@ -262,10 +258,7 @@ class ControllerNode(LifecycleNode):
 
 
 def main(args=None) -> int:
-    code = run(ControllerNode, args, name="controller")
-    if code:
-        raise SystemExit(code)
-    return 0
+    return run_main(ControllerNode, args, name="controller")
 
 
 if __name__ == "__main__":

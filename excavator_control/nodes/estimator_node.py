@@ -25,17 +25,13 @@ from rclpy.node import Node
 from .. import messages as m
 from .. import topics as tp
 from ..node_logic import EstimatorLoop, RateMeter, age_s, config_from_values
-from .common import Diagnostics, NodeParameters, now_ns, qos_for, run, to_msg
+from .common import Diagnostics, NodeParameters, now_ns, qos_for, run_main, setup_or_destroy, to_msg
 
 
 class EstimatorNode(Node):
     def __init__(self, name: str = "estimator", **kwargs):
         super().__init__(name, **kwargs)
-        try:
-            self._setup()
-        except BaseException:
-            self.destroy_node()  # a half-built node would keep its DDS participant alive
-            raise
+        setup_or_destroy(self, self._setup)
 
     def _setup(self) -> None:
         self.params = NodeParameters(self, "estimator", on_change=self._changed)
@@ -121,10 +117,7 @@ class EstimatorNode(Node):
 
 
 def main(args=None) -> int:
-    code = run(EstimatorNode, args, name="estimator")
-    if code:
-        raise SystemExit(code)
-    return 0
+    return run_main(EstimatorNode, args, name="estimator")
 
 
 if __name__ == "__main__":

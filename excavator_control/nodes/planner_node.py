@@ -31,7 +31,8 @@ from .. import messages as m
 from .. import topics as tp
 from ..node_logic import (RateMeter, config_from_values, elapsed_s, empty_trajectory_fields, reference_index,
                           start_stamp_ns)
-from .common import Diagnostics, NodeParameters, StartupError, now_ns, qos_for, run, to_msg
+from .common import (Diagnostics, NodeParameters, StartupError, now_ns, qos_for, run_main, setup_or_destroy,
+                     to_msg)
 
 END_HOLD_S = 1.0  # reference samples keep coming this long after the end (the controller holds it)
 READY_WINDOW_S = 1.0
@@ -40,11 +41,7 @@ READY_WINDOW_S = 1.0
 class PlannerNode(Node):
     def __init__(self, name: str = "planner", **kwargs):
         super().__init__(name, **kwargs)
-        try:
-            self._setup()
-        except BaseException:
-            self.destroy_node()  # a half-built node would keep its DDS participant alive
-            raise
+        setup_or_destroy(self, self._setup)
 
     def _setup(self) -> None:
         self.params = NodeParameters(self, "planner", on_change=self._changed)
@@ -189,10 +186,7 @@ class PlannerNode(Node):
 
 
 def main(args=None) -> int:
-    code = run(PlannerNode, args, name="planner")
-    if code:
-        raise SystemExit(code)
-    return 0
+    return run_main(PlannerNode, args, name="planner")
 
 
 if __name__ == "__main__":

@@ -18,18 +18,14 @@ from rclpy.node import Node
 
 from ..can_protocol import MODES, WATCHDOG_STATES
 from ..node_logic import RateMeter, config_from_values, node_values
-from .common import Diagnostics, NodeParameters, StartupError, run
+from .common import Diagnostics, NodeParameters, StartupError, run_main, setup_or_destroy
 
 
 class PlcSimNode(Node):
     def __init__(self, name: str = "plc_sim", *, bus=None, interface: str | None = None,
                  channel: str | None = None, **kwargs):
         super().__init__(name, **kwargs)
-        try:
-            self._setup(bus=bus, interface=interface, channel=channel)
-        except BaseException:
-            self.destroy_node()  # a half-built node would keep its DDS participant alive
-            raise
+        setup_or_destroy(self, lambda: self._setup(bus=bus, interface=interface, channel=channel))
 
     def _setup(self, bus, interface, channel) -> None:
         import can
@@ -121,10 +117,7 @@ class PlcSimNode(Node):
 
 
 def main(args=None) -> int:
-    code = run(PlcSimNode, args, name="plc_sim")
-    if code:
-        raise SystemExit(code)
-    return 0
+    return run_main(PlcSimNode, args, name="plc_sim")
 
 
 if __name__ == "__main__":

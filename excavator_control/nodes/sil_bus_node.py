@@ -18,7 +18,7 @@ from rclpy.executors import SingleThreadedExecutor
 
 from ..node_logic import params_files
 from .can_bridge_node import CanBridgeNode
-from .common import run
+from .common import run_main
 from .plc_sim_node import PlcSimNode
 
 
@@ -32,10 +32,7 @@ def build(argv=None):
 
 
 def main(args=None) -> int:
-    code = run(lambda: build(args), args, executor_cls=SingleThreadedExecutor, name="sil_bus")
-    if code:
-        raise SystemExit(code)
-    return 0
+    return run_main(lambda: build(args), args, executor_cls=SingleThreadedExecutor, name="sil_bus")
 
 
 if __name__ == "__main__":

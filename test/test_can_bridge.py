@@ -21,24 +21,6 @@ TS = 0.01
 WAIT = 2.0  # s, upper bound for a frame to arrive; normally microseconds
 
 
-def _vcan0_available() -> bool:
-    try:
-        can.Bus(interface="socketcan", channel="vcan0").shutdown()
-        return True
-    except Exception:  # no AF_CAN, no vcan0, no permission: all mean "not here"
-        return False
-
-
-VCAN0 = _vcan0_available()
-
-
-@pytest.fixture(params=["virtual", "socketcan"])
-def kind(request):
-    if request.param == "socketcan" and not VCAN0:
-        pytest.skip("vcan0 not available")
-    return request.param
-
-
 class FakeClock:
     def __init__(self, t=0.0):
         self.t = t

@@ -14,24 +14,6 @@ from excavator_control.plc_sim import PlcSim, run_realtime
 WAIT = 2.0
 
 
-def _vcan0_available() -> bool:
-    try:
-        can.Bus(interface="socketcan", channel="vcan0").shutdown()
-        return True
-    except Exception:  # no AF_CAN, no vcan0, no permission: all mean "not here"
-        return False
-
-
-VCAN0 = _vcan0_available()
-
-
-@pytest.fixture(params=["virtual", "socketcan"])
-def kind(request):
-    if request.param == "socketcan" and not VCAN0:
-        pytest.skip("vcan0 not available")
-    return request.param
-
-
 class StubPlant:
     """Stand-in for plant.ExcavatorPlant: stroke integrates current, pressures settable."""
 

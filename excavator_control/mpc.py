@@ -163,57 +163,42 @@ class JointMpc:
     def _setup_qp(self):
         nm, np_ = self.nm, self.np
         nz = nm + N_SLACK
-        self._nz = nz
-        # P: dense upper triangle in the ΔU block, diagonal in the slacks
-        p_mask = np.zeros((nz, nz), bool)
-        p_mask[np.triu_indices(nm)] = True
-        p_mask[range(nm, nz), range(nm, nz)] = True
         # A rows: Δu bounds (nm), u bounds (nm), state upper (Np*3), state lower (Np*3), slack >= 0 (3)
         n_state = np_ * NX
         self._rows_state_up = slice(2 * nm, 2 * nm + n_state)
         self._rows_state_lo = slice(2 * nm + n_state, 2 * nm + 2 * n_state)
-        n_rows = 2 * nm + 2 * n_state + N_SLACK
+        n_cols_rows = 2 * nm + 2 * n_state  # rows with entries in the ΔU columns
+        n_rows = n_cols_rows + N_SLACK
         a_mask = np.zeros((n_rows, nz), bool)
-        a_mask[:2 * nm, :nm] = True  # dense: whitening mixes the ΔU columns
-        a_mask[2 * nm:2 * nm + 2 * n_state, :nm] = True
-        kind_of_row = np.tile(np.arange(NX), np_)  # which state a row limits
-        for r, k in enumerate(kind_of_row):
-            a_mask[2 * nm + r, nm + k] = True
-            a_mask[2 * nm + n_state + r, nm + k] = True
-        a_mask[2 * nm + 2 * n_state:, nm:] |= np.eye(N_SLACK, dtype=bool)
-        self._kind_of_row = kind_of_row
-        self._p_idx = _csc_positions(p_mask)
-        self._a_idx = _csc_positions(a_mask)
-
-        self._a_dense = np.zeros((n_rows, nz))
-        self._a_dense[:nm, :nm] = np.eye(nm)
-        self._a_dense[nm:2 * nm, :nm] = np.tril(np.ones((nm, nm))) * self.du_max / self.u_max
-        for r, k in enumerate(kind_of_row):
-            self._a_dense[2 * nm + r, nm + k] = -1.0  # g z - s <= 1 - x̄
-            self._a_dense[2 * nm + n_state + r, nm + k] = 1.0  # g z + s >= -1 - x̄
-        self._a_dense[2 * nm + 2 * n_state:, nm:] = np.eye(N_SLACK)
+        a_mask[:n_cols_rows, :nm] = True  # dense: whitening mixes the ΔU columns
+        a = np.zeros((n_rows, nz))
+        a[:nm, :nm] = np.eye(nm)
+        a[nm:2 * nm, :nm] = np.tril(np.ones((nm, nm))) * self.du_max / self.u_max
+        for r, k in enumerate(np.tile(np.arange(NX), np_)):  # k: which state the row limits
+            a[2 * nm + r, nm + k] = -1.0  # g z - s <= 1 - x̄
+            a[2 * nm + n_state + r, nm + k] = 1.0  # g z + s >= -1 - x̄
+        a[n_cols_rows:, nm:] = np.eye(N_SLACK)
+        a_mask |= a != 0
         self._l = np.full(n_rows, -np.inf)
         self._u = np.full(n_rows, np.inf)
         self._l[:nm], self._u[:nm] = -1.0, 1.0
-        self._l[2 * nm + 2 * n_state:] = 0.0
+        self._l[n_cols_rows:] = 0.0
         # The ΔU block of the cost is whitened every tick (z = L^-T v with P = L L^T), so P is
         # constant: ADMM needs ~10x fewer iterations than on the raw, ill-conditioned Hessian.
-        self._p_dense = np.eye(nz)
-        self._p_dense[range(nm, nz), range(nm, nz)] = 2.0 * self.cfg.soft_constraint_quadratic_weight
-        n_cols_rows = 2 * nm + 2 * n_state  # rows with entries in the ΔU columns
-        self._a_cols = self._a_dense[:n_cols_rows, :nm].copy()
-        self._ax_idx = np.arange(n_cols_rows * nm)
-        self._u_rows = self._a_dense[nm:2 * nm, :nm].copy()
+        p_diag = np.ones(nz)
+        p_diag[nm:] = 2.0 * self.cfg.soft_constraint_quadratic_weight
+        self._a_cols = a[:n_cols_rows, :nm].copy()  # the ΔU columns, rewritten every tick
+        self._ax_idx = np.arange(n_cols_rows * nm)  # ... which lead A's CSC data
+        self._u_rows = a[nm:2 * nm, :nm].copy()
         self._g_scale = (self.du_max / self.half)[None, :, None]
         self._w_eye = self.j.w * np.eye(nm)
         self._l_inv_t = np.eye(nm)
         self._qvec = np.zeros(nz)
         self._qvec[nm:] = self.rho
 
-        p0 = _csc(self._p_dense, p_mask)
-        a0 = _csc(self._a_dense, a_mask)
         self.solver = osqp.OSQP()
-        self.solver.setup(P=p0, q=self._qvec, A=a0, l=self._l, u=self._u, verbose=False,
+        self.solver.setup(P=sp.diags(p_diag, format="csc"), q=self._qvec, A=_csc(a, a_mask), l=self._l,
+                          u=self._u, verbose=False,
                           eps_abs=self.cfg.osqp_eps_abs, eps_rel=self.cfg.osqp_eps_rel,
                           max_iter=self.cfg.osqp_max_iter, polishing=False, warm_starting=True,
                           adaptive_rho=True, adaptive_rho_interval=25, rho=1.0, scaling=0,
@@ -336,14 +321,9 @@ def _pad(ref, n):
     return np.concatenate([ref, np.full(n - ref.size, ref[-1])])
 
 
-def _csc_positions(mask):
-    """(rows, cols) of the structural entries of ``mask`` in CSC (column-major) order."""
-    cols, rows = np.nonzero(mask.T)
-    return rows, cols
-
-
 def _csc(dense, mask):
-    rows, cols = _csc_positions(mask)
+    """``dense`` as CSC keeping every entry of ``mask`` structural (zeros included)."""
+    cols, rows = np.nonzero(mask.T)  # column-major: OSQP's data order
     return sp.csc_matrix((dense[rows, cols], (rows, cols)), shape=dense.shape)
 
 

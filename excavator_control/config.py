@@ -84,60 +84,71 @@ SPECS: dict[str, Spec] = {
 }
 
 
-def spec_for(key: str) -> Spec | None:
+def spec_for(key: str, specs: Mapping[str, Spec] | None = None) -> Spec | None:
     """The spec whose pattern matches the dotted ``key`` (exact keys before wildcards)."""
-    if key in SPECS:
-        return SPECS[key]
-    for pattern, spec in SPECS.items():
+    specs = SPECS if specs is None else specs
+    if key in specs:
+        return specs[key]
+    for pattern, spec in specs.items():
         if "*" in pattern and fnmatch.fnmatchcase(key, pattern) and key.count(".") == pattern.count("."):
             return spec
     return None
 
 
-def _fail(key: str, value: Any, allowed: str) -> ConfigError:
-    return ConfigError(f"parameter '{key}' = {value!r} is invalid: allowed {allowed}")
+def _fail(key: str, value: Any, allowed: str, error: type[Exception] = ConfigError,
+          noun: str = "parameter") -> Exception:
+    return error(f"{noun} '{key}' = {value!r} is invalid: allowed {allowed}")
 
 
-def check_value(key: str, value: Any, spec: Spec | None = None) -> Any:
-    """Validate one value against its spec; return it normalized (ints accepted for floats)."""
+def check_value(key: str, value: Any, spec: Spec | None = None, *, error: type[Exception] = ConfigError,
+                noun: str = "parameter") -> Any:
+    """Validate one value against its spec; return it normalized (ints accepted for floats).
+
+    ``error`` and ``noun`` let other files (scenarios) report in their own terms.
+    """
     spec = spec or spec_for(key)
     if spec is None:
         return value
+
+    def fail(allowed: str) -> Exception:
+        return _fail(key, value, allowed, error, noun)
+
     rng = f"[{spec.lo}, {spec.hi}]"
     if spec.kind is bool:
         if not isinstance(value, bool):
-            raise _fail(key, value, "true or false")
+            raise fail("true or false")
         return value
     if spec.kind is str:
         if not isinstance(value, str) or (spec.choices and value not in spec.choices):
-            raise _fail(key, value, f"one of {list(spec.choices or [])}")
+            raise fail(f"one of {list(spec.choices or [])}")
         return value
     if spec.kind is list:
         if not isinstance(value, (list, tuple)):
-            raise _fail(key, value, "a list")
+            raise fail("a list")
         if spec.length is not None and len(value) != spec.length:
-            raise _fail(key, value, f"a list of {spec.length} numbers")
+            raise fail(f"a list of {spec.length} numbers")
         if spec.choices:
             for v in value:
                 if v not in spec.choices:
-                    raise _fail(key, value, f"names from {list(spec.choices)}")
+                    raise fail(f"names from {list(spec.choices)}")
             return list(value)
         out = []
         for v in value:
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-                raise _fail(key, value, f"finite numbers in {rng}")
+                raise fail(f"finite numbers in {rng}")
             if (spec.lo is not None and v < spec.lo) or (spec.hi is not None and v > spec.hi):
-                raise _fail(key, value, f"every element in {rng}")
+                raise fail(f"every element in {rng}")
             out.append(float(v))
         return out
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise _fail(key, value, f"a number in {rng}")
+        hint = " (write floats like 2.0e+7: PyYAML reads 2.0e7 as a string)" if isinstance(value, str) else ""
+        raise fail(f"a number in {rng}{hint}")
     if spec.kind is int and not float(value).is_integer():
-        raise _fail(key, value, f"an integer in {rng}")
+        raise fail(f"an integer in {rng}")
     if not math.isfinite(value) or (spec.lo is not None and value < spec.lo) or (
         spec.hi is not None and value > spec.hi
     ):
-        raise _fail(key, value, rng)
+        raise fail(rng)
     return spec.kind(value)
 
 

@@ -21,30 +21,29 @@ Every value is checked; errors name the key, the value and the allowed range.
 """
 from __future__ import annotations
 
-import math
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
 
 
-from .config import JOINTS, package_share, read_yaml
+from .config import JOINTS, Spec, check_value, package_share, read_yaml, spec_for
 
 PARAMS = ("a1", "a2", "a3", "a4", "a5", "a6", "a7")
 
-# key -> (kind, lo, hi): allowed range of every scalar (dotted file keys, ``*`` = a joint or a1..a7)
-RANGES: dict[str, tuple[type, float, float]] = {
-    "seed": (int, 0, 2**32 - 1),
-    "supply_pressure_pa": (float, 1e6, 4e7),
-    "plant_scale.*.*": (float, 0.1, 10.0),
-    "noise.stroke_m": (float, 0.0, 1e-2),
-    "noise.pressure_pa": (float, 0.0, 5e6),
-    "delay_ticks": (int, 0, 100),
-    "soil.ground_z_m": (float, -5.0, 5.0),
-    "soil.pressure_pa.*": (float, 0.0, 4e7),
-    "quantization.stroke_m": (float, 0.0, 1e-2),
-    "quantization.pressure_pa": (float, 0.0, 1e6),
-    "initial_strokes.*": (float, 0.0, 5.0),
+# allowed type and range of every scalar (dotted file keys, ``*`` = a joint or a1..a7)
+SPECS: dict[str, Spec] = {
+    "seed": Spec(int, 0, 2**32 - 1),
+    "supply_pressure_pa": Spec(float, 1e6, 4e7),
+    "plant_scale.*.*": Spec(float, 0.1, 10.0),
+    "noise.stroke_m": Spec(float, 0.0, 1e-2),
+    "noise.pressure_pa": Spec(float, 0.0, 5e6),
+    "delay_ticks": Spec(int, 0, 100),
+    "soil.ground_z_m": Spec(float, -5.0, 5.0),
+    "soil.pressure_pa.*": Spec(float, 0.0, 4e7),
+    "quantization.stroke_m": Spec(float, 0.0, 1e-2),
+    "quantization.pressure_pa": Spec(float, 0.0, 1e6),
+    "initial_strokes.*": Spec(float, 0.0, 5.0),
 }
 REQUIRED = ("seed", "supply_pressure_pa", "plant_scale", "noise", "delay_ticks", "soil")
 OPTIONAL = ("quantization", "initial_strokes")
@@ -54,28 +53,12 @@ class ScenarioError(ValueError):
     """A scenario value is missing, of the wrong type, or out of range."""
 
 
-def _range_key(key: str) -> str:
-    parts = key.split(".")
-    for pattern in RANGES:
-        pp = pattern.split(".")
-        if len(pp) == len(parts) and all(p == "*" or p == k for p, k in zip(pp, parts)):
-            return pattern
-    raise KeyError(key)
-
-
 def check(key: str, value: Any) -> Any:
-    """``value`` of dotted ``key`` validated against :data:`RANGES` (ints accepted for floats)."""
-    kind, lo, hi = RANGES[_range_key(key)]
-    rng = f"[{lo}, {hi}]"
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ScenarioError(f"scenario key '{key}' = {value!r} is invalid: allowed a number in {rng}"
-                            + (" (write floats like 2.0e+7: PyYAML reads 2.0e7 as a string)"
-                               if isinstance(value, str) else ""))
-    if kind is int and not float(value).is_integer():
-        raise ScenarioError(f"scenario key '{key}' = {value!r} is invalid: allowed an integer in {rng}")
-    if not math.isfinite(value) or not lo <= value <= hi:
-        raise ScenarioError(f"scenario key '{key}' = {value!r} is invalid: allowed {rng}")
-    return kind(value)
+    """``value`` of dotted ``key`` validated against :data:`SPECS` (ints accepted for floats)."""
+    spec = spec_for(key, SPECS)
+    if spec is None:
+        raise KeyError(key)
+    return check_value(key, value, spec, error=ScenarioError, noun="scenario key")
 
 
 def _mapping(key: str, value: Any, allowed: tuple[str, ...], required: tuple[str, ...] = ()) -> Mapping:

@@ -1252,3 +1252,126 @@ def test_bad_parameters_are_refused():
                                 ("can_bridge", "reopen_backoff_max_s", 0.05)):
         with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
             config_from_params(merge_sections(installed_sections(), {section: {key: value}}))
+
+
+class PeriodProbe:
+    """``on_period`` for a bridge: counts the calls, names their thread, can raise once."""
+
+    def __init__(self):
+        self.calls, self.threads, self.raise_next = 0, set(), False
+        self.called = threading.Condition()
+
+    def __call__(self):
+        with self.called:
+            self.calls += 1
+            self.threads.add(threading.current_thread().name)
+            self.called.notify_all()
+        if self.raise_next:
+            self.raise_next = False
+            raise LibraryBug("on_period")
+
+    def wait(self, n):
+        with self.called:
+            assert self.called.wait_for(lambda: self.calls >= n, WAIT), f"{self.calls} calls, expected {n}"
+
+
+@pytest.fixture
+def periodic(cfg):
+    clock, probe = FakeClock(), PeriodProbe()
+    bridge = make_bridge(cfg, interface="virtual", channel=f"test-{uuid.uuid4().hex}-bus", clock=clock,
+                         on_period=probe, ts=TS)
+    assert bridge.start(0.0)
+    yield bridge, clock, probe
+    bridge.close()
+
+
+def test_the_receive_thread_runs_on_period_every_ts_without_frames(periodic):
+    """The keep-alive lives in the critical path's thread: due every Ts of the bridge's clock, frames or not."""
+    bridge, clock, probe = periodic
+    for k in range(1, 6):
+        clock.t = k * TS
+        probe.wait(k)
+    assert probe.calls == 5 and probe.threads == {f"can_bridge rx {bridge.channel}"}
+    assert not bridge.period_overdue(clock.t)
+
+
+def passes(bridge):
+    """Returns once the receive thread has been through its loop (and its period check) at least once."""
+    n = bridge.rx_count
+    with can.Bus(interface="virtual", channel=bridge.channel) as bus:  # its check after the 1st frame has
+        for _ in range(2):  # run once the 2nd is handled
+            bus.send(can.Message(arbitration_id=0x7FF, data=b""))
+        assert bridge.wait_rx(n + 2, WAIT)
+
+
+def test_after_its_own_stall_the_thread_listens_a_period_then_runs_once_not_a_burst(periodic):
+    """Held off for ten periods (the clock jumps during its wait), the thread first listens for one Ts (the
+    PLC's frames may be on their way: its own absence is not the PLC's silence), then runs one period."""
+    bridge, clock, probe = periodic
+    clock.t = 10 * TS
+    passes(bridge)
+    assert probe.calls == 0
+    clock.t += 1.01 * TS
+    probe.wait(1)
+    clock.t += 0.5 * TS  # half a period on: not due (no catch-up calls)
+    passes(bridge)
+    assert probe.calls == 1
+    clock.t += 0.5 * TS
+    probe.wait(2)
+
+
+def test_a_failing_on_period_is_counted_and_the_thread_goes_on(periodic):
+    bridge, clock, probe = periodic
+    probe.raise_next = True
+    clock.t = TS
+    probe.wait(1)
+    clock.t = 2 * TS
+    probe.wait(2)
+    assert bridge.stats["callback_error"] == 1 and bridge.rx_alive()
+
+
+def test_period_overdue_tells_the_supervisor_when_the_thread_is_gone_or_stuck(periodic, cfg):
+    bridge, clock, probe = periodic
+    clock.t = TS
+    probe.wait(1)
+    assert not bridge.period_overdue(clock.t + 9.9 * TS)  # ten periods of grace
+    assert bridge.period_overdue(clock.t + 10.1 * TS)  # stuck: no keep-alive for 10 Ts
+    bridge.close()
+    assert not bridge.rx_alive() and bridge.period_overdue(clock.t)  # gone
+    assert make_bridge(cfg, interface="virtual", channel="x-bus").period_overdue(0.0)  # no on_period: the owner ticks
+
+
+class BlockingProbe(PeriodProbe):
+    """Records the frames handled at each call; the first call blocks until ``gate`` is set."""
+
+    def __init__(self):
+        super().__init__()
+        self.gate, self.counts, self.bridge = threading.Event(), [], None
+
+    def __call__(self):
+        self.counts.append(self.bridge.rx_count)
+        super().__call__()
+        if len(self.counts) == 1:
+            assert self.gate.wait(WAIT)  # the thread is busy (a long cycle) while frames queue up
+
+
+def test_queued_frames_are_handled_before_the_period_runs(cfg):
+    """A thread that fell behind first takes what waits in its queue: the period's cycle on the prediction
+    must not run for a sample that has arrived."""
+    clock, probe = FakeClock(), BlockingProbe()
+    bridge = probe.bridge = make_bridge(cfg, interface="virtual", channel=f"test-{uuid.uuid4().hex}-bus",
+                                        clock=clock, on_period=probe, ts=TS)
+    try:
+        assert bridge.start(0.0)
+        clock.t = TS
+        probe.wait(1)  # the first period runs, and blocks
+        with can.Bus(interface="virtual", channel=bridge.channel) as bus:
+            for _ in range(10):
+                bus.send(can.Message(arbitration_id=0x7FF, data=b""))
+        clock.t = 2 * TS  # the next period is due as the thread comes back
+        probe.gate.set()
+        probe.wait(2)
+        assert probe.counts[:2] == [0, 10]
+    finally:
+        probe.gate.set()
+        bridge.close()

@@ -498,6 +498,62 @@ def test_realtime_loop_resyncs_after_an_overrun_instead_of_bursting():
     assert sim.stats["overruns"] == 1 and gaps.min() > 0.0099  # no back-to-back catch-up ticks
 
 
+def test_a_deferred_step_is_the_same_plant_arithmetic(make_rig):
+    """tick(step=False) + advance() (the SIL schedule) and tick() give the same frames and plant states;
+    a forgotten advance() runs at the next tick, so the plant never skips a sample."""
+    runs = []
+    for deferred in (False, True):
+        rig = make_rig()
+        rig.command_tick(0.0, enable=0)
+        strokes = []
+        for k in range(1, 6):
+            rig.pc.send((0.15 * k, -0.2, 0.1))
+            out = rig.plc.tick(k * TS, rx_timeout=WAIT, step=not deferred)
+            if deferred:
+                assert len(rig.plant.currents) == k  # the step of scan k waits (scan 0's ran at this tick)
+                if k != 3:  # scan 3: no advance(); the next tick runs it first
+                    rig.plc.advance()
+            strokes.append((out.strokes.copy(), rig.plant.strokes.copy() if k != 3 or not deferred else None))
+        rig.plc.advance()
+        runs.append((strokes, np.array(rig.plant.currents), rig.plant.strokes.copy()))
+    (s0, c0, y0), (s1, c1, y1) = runs
+    np.testing.assert_array_equal(c0, c1)
+    np.testing.assert_array_equal(y0, y1)
+    for (sent0, after0), (sent1, after1) in zip(s0, s1):
+        np.testing.assert_array_equal(sent0, sent1)
+        if after1 is not None:
+            np.testing.assert_array_equal(after0, after1)
+
+
+class PhasedSim(SlowSim):
+    def __init__(self, ft):
+        super().__init__(ft)
+        self.events = []
+
+    def tick(self, now, step=True):
+        self.events.append(("tick", self.ft.t, step))
+        super().tick(now)
+
+    def advance(self):
+        self.events.append(("advance", self.ft.t))
+
+
+def test_realtime_loop_steps_the_plant_at_work_at_of_the_period():
+    ft = FakeTime()
+    sim = PhasedSim(ft)
+    seen = []
+    run_realtime(sim, 0.01, 0.05, clock=ft.clock, sleep=ft.sleep, work_at=0.5,
+                 on_tick=lambda out: seen.append(ft.t))
+    ticks = [t for e, t, *rest in sim.events if e == "tick"]
+    advances = [t for e, t, *rest in sim.events if e == "advance"]
+    assert [e[0] for e in sim.events] == ["tick", "advance"] * 5 and all(not e[2] for e in sim.events[::2])
+    np.testing.assert_allclose(np.diff(ticks), 0.01, atol=1e-9)  # the frames keep their deadlines
+    np.testing.assert_allclose(np.array(advances) - np.array(ticks), 0.005, atol=1e-9)
+    np.testing.assert_allclose(seen, advances)  # on_tick after the step, not with the frames
+    with pytest.raises(ValueError, match="work_at = 1.0 is invalid: allowed 0 <= work_at < 1"):
+        run_realtime(sim, 0.01, 0.05, clock=ft.clock, sleep=ft.sleep, work_at=1.0)
+
+
 @pytest.fixture
 def stub_plant_module(monkeypatch):
     """The CLI imports excavator_control.sim.machine lazily; give it the stand-in."""

@@ -653,9 +653,9 @@ def test_the_one_process_stack_runs_the_cycle_in_the_receive_thread(cfg):
         taken = st.controller.loop.trajectory
         stamp = st.planner.start_ns
         assert np.array_equal(taken.strokes, st.planner.ref.strokes), "the controller runs the full reference"
-        e_stamps = by_stamp(est.snapshot())
-        assert any(np.max(np.abs(y - taken.strokes[0])) < 1e-9 for y in e_stamps.values()), \
-            "the new path starts at an estimate the stack published"
+        assert est.wait_for(lambda items: any(np.max(np.abs(y - taken.strokes[0])) < 1e-9  # its message may
+                                              for y in by_stamp(items).values()), 2.0), \
+            "the new path starts at an estimate the stack published"  # still be on its way to this subscriber
         with cond:  # its topic copy, when the executor delivers it, changes nothing
             assert cond.wait_for(lambda: any(s == stamp for s, _ in copies), 5.0)
         assert st.controller.loop.trajectory is taken

@@ -3,6 +3,14 @@ PC's safety gate, so every user of the bridge gets the same rules.
 
 No ROS here: the ``can_bridge`` node wraps :class:`CanBridge`, ticks it every Ts, hands it commands
 (:meth:`CanBridge.command`) and publishes its :class:`Sample` s and :meth:`CanBridge.diagnostics`.
+With ``on_period``, the receive thread itself calls it every Ts between frames (it waits for a frame
+only until the next period is due): the periodic work of the PC (a keep-alive frame, the cycle on a
+missing sample) then runs in the thread of the critical path, with no second thread to wake and no
+interpreter lock to hand over every cycle. That thread first handles whatever frames are queued, and
+after it was itself held off (a stall of the process or of the host, longer than Ts beyond its wait)
+it listens for one period before the next ``on_period``, so it does not take its own absence for
+the PLC's silence. :meth:`CanBridge.period_overdue` tells a supervisor when that thread is gone or
+stuck, so it ticks instead.
 
 Receive path: every frame is validated (DLC, CRC over the E2E data ID and payload, range:
 :class:`~excavator_control.can.protocol.RxChecker`), then assembled into PLC cycles
@@ -56,6 +64,7 @@ log = logging.getLogger(__name__)
 CAN_ERR_BUSOFF = 0x40  # SocketCAN error class bit in an error frame's arbitration_id (linux/can/error.h)
 RATE_WINDOW_S = 1.0
 RX_POLL_S = 0.1  # receive thread wakes at least this often to notice a stop request
+RX_BURST = 64  # frames handled back to back before the receive thread looks at its period again
 APPLIED_TOLERANCE_S = 1.5e-3  # CommandAge has 1 ms resolution; plus the frame's time on the wire
 RESET_FRAMES = 3  # frames with Reset = 1 after a re-enable
 RESET_GRACE_S = 0.05  # PLC fault bits are expected to clear within this after the Reset frames
@@ -125,10 +134,12 @@ class CanBridge:
                  protocol: ProtocolSettings | Protocol | None = None, *,
                  bus_factory: Callable[[], can.BusABC] | None = None, clock: Callable[[], float] = time.monotonic,
                  on_sample: Callable[[Sample], None] | None = None, logger=None,
-                 plausibility: PlausibilityLimits | None = None, ts: float = 0.01):
+                 plausibility: PlausibilityLimits | None = None, ts: float = 0.01,
+                 on_period: Callable[[], None] | None = None):
         """``logger``: anything with ``debug``/``info``/``warning``/``error`` taking one message (a ROS
         node's logger, so the messages reach /rosout); default this module's Python logger. ``ts``: the
-        PLC cycle (a sample older than 2 Ts is incomplete)."""
+        PLC cycle (a sample older than 2 Ts is incomplete). ``on_period``: called by the receive thread
+        every ``ts`` (module docstring); an exception from it is counted (``callback_error``)."""
         self.settings = settings
         self.log = logger or log
         bus = settings.bus
@@ -153,6 +164,8 @@ class CanBridge:
                                                         bitrate=self.bitrate))
         self._clock = clock
         self._on_sample = on_sample
+        self._on_period = on_period
+        self.period_at = -math.inf  # bridge clock of the last on_period call (the receive thread's pulse)
 
         self._cond = threading.Condition()  # guards everything below that the receive thread touches
         self.stats = dict.fromkeys(STATS, 0)
@@ -356,16 +369,51 @@ class CanBridge:
         """Own thread rather than can.Notifier: Notifier keeps calling recv() on a failed bus in a
         tight loop; here the thread reports the error once and ends, and tick() reopens."""
         self._set_priority()
+        due = self._clock() + self._ts
         while not stop.is_set():
             try:
-                msg = bus.recv(RX_POLL_S)
-                if msg is not None:
-                    self._handle(msg, gen)
+                timeout = RX_POLL_S if self._on_period is None else min(RX_POLL_S, max(0.0, due - self._clock()))
+                waited = self._clock()
+                msg, n = bus.recv(timeout), 0
+                if self._clock() - waited > timeout + self._ts:  # this thread was held off (a stall of the
+                    due = max(due, self._clock() + self._ts)  # process or the host): listen for one period
+                while msg is not None:  # before judging the PLC's silence (the PLC's own watchdog holds)
+                    self._handle(msg, gen)  # what is queued first: a late thread must not run the cycle on
+                    # the prediction for a sample that waits in its queue
+                    n += 1
+                    msg = bus.recv(0.0) if n < RX_BURST and not stop.is_set() else None
+                now = self._clock()
+                if self._on_period is not None and now >= due:
+                    due += self._ts
+                    if due <= now:  # a stall of more than a period: once now, then every Ts from here
+                        due = now + self._ts
+                    self._period(now)
             except Exception as e:  # a driver error (CanError, OSError, ...) ends this bus's life;
                 with self._cond:  # so does a bug here: reported, never a silently dead receiver
                     if gen == self._gen and self._rx_error is None:
                         self._rx_error = e
                 return
+
+    def _period(self, now: float) -> None:
+        self.period_at = now
+        try:
+            self._on_period()
+        except Exception:  # a consumer's bug must not stop the receive path; the supervisor's tick holds
+            self._count("callback_error")
+            self.log.error(f"on_period callback failed: {traceback.format_exc()}")
+
+    def rx_alive(self) -> bool:
+        thread = self._rx_thread
+        return thread is not None and thread.is_alive()
+
+    def period_overdue(self, now: float | None = None, periods: float = 10.0) -> bool:
+        """True when ``on_period`` is set but has not run for ``periods`` x Ts: the receive thread is gone
+        (bus down, or never opened) or stuck — whoever supervises the bridge then ticks it. A second line:
+        the PLC zeroes the valves after three scans without a new command; a shorter grace would have the
+        supervisor judge the sensors while the receive thread, back from a stall, has not yet read them."""
+        if self._on_period is None:
+            return True
+        return not self.rx_alive() or self._now(now) - self.period_at > periods * self._ts
 
     def _set_priority(self) -> None:
         """SCHED_FIFO for this (receive) thread if configured; refused -> a warning, never a failure."""

@@ -6,7 +6,8 @@ data ID, counter, range), run the PLC's own safety checks, read the sensors (``p
 send the four sensor frames with one shared counter value, then drive the valves for one sample
 (``plant.step(currents)``): the zero-order hold of a real scan cycle. Time is whatever the caller passes
 as ``now`` (a clock that goes backwards is held, not trusted); :func:`run_realtime` drives it from a
-monotonic-clock deadline loop.
+monotonic-clock deadline loop. ``tick(now, step=False)`` leaves the valves' sample pending for
+:meth:`PlcSim.advance` (the same arithmetic, done later in the period: see :func:`run_realtime`).
 
 The PLC's own safety (independent of the PC's), each a latched fault that zeroes the valves:
 
@@ -91,6 +92,7 @@ class PlcSim:
         self.stats = {"ticks": 0, "rx_commands": 0, "tx_frames": 0, "tx_error": 0, "rx_error": 0, "overruns": 0,
                       "clock_backwards": 0, "resets": 0}
         self.last: PlcOutput | None = None  # the latest scan cycle's output
+        self._pending: np.ndarray | None = None  # valve currents of a scan whose plant step is still to run
         self.restart()
 
     def restart(self) -> None:
@@ -188,8 +190,16 @@ class PlcSim:
             self.faults[fault] = True
             self.causes[fault] = cause
 
-    def tick(self, now: float, rx_timeout: float = 0.0) -> PlcOutput:
-        """One scan cycle at time ``now`` [s] (see the module docstring)."""
+    def advance(self) -> None:
+        """The plant's sample of the last ``tick(step=False)``: Ts under the valve currents it applied."""
+        pending, self._pending = self._pending, None
+        if pending is not None:
+            self.plant.step(pending)
+
+    def tick(self, now: float, rx_timeout: float = 0.0, *, step: bool = True) -> PlcOutput:
+        """One scan cycle at time ``now`` [s] (see the module docstring). ``step`` False: the plant's
+        step over the coming sample waits for :meth:`advance` (which the next tick runs at the latest)."""
+        self.advance()
         self.stats["ticks"] += 1
         if now < self._now:  # a clock that went back: hold the time, trust no timeout less
             self.stats["clock_backwards"] += 1
@@ -239,7 +249,9 @@ class PlcSim:
                 self._writer.on_message_received(msg)
         self._counter += 1
         self.stats["tx_frames"] += sent
-        self.plant.step(valves.copy())
+        self._pending = valves.copy()
+        if step:
+            self.advance()
         sent_values = (np.array([frames[f][f"{j}_{suffix[f]}"] for j in JOINTS]) for f in suffix)
         self.last = PlcOutput(now, valves, *sent_values, status=status, commands=valid, sent=sent)
         return self.last
@@ -247,13 +259,20 @@ class PlcSim:
 
 def run_realtime(sim: PlcSim, period: float, duration: float | None = None, *,
                  clock: Callable[[], float] = time.monotonic, sleep: Callable[[float], None] = time.sleep,
-                 stop: threading.Event | None = None, on_tick: Callable[[PlcOutput], None] | None = None) -> int:
+                 stop: threading.Event | None = None, on_tick: Callable[[PlcOutput], None] | None = None,
+                 work_at: float | None = None) -> int:
     """Tick ``sim`` every ``period`` s on absolute deadlines (no drift); returns the ticks run.
 
     When a tick overruns by more than a period the schedule restarts from now instead of
     bursting ticks to catch up (a PLC scan cycle is never run twice back to back). ``on_tick`` sees
-    each cycle's output (a node's rate meter).
+    each cycle's output (a node's rate meter). ``work_at`` (a fraction of the period, SIL): each scan
+    sends its frames, and the plant's step (:meth:`PlcSim.advance`) and ``on_tick`` run that far into
+    the period instead of right after them. A simulated PLC in the PC's process shares its interpreter
+    lock; this way it keeps out of the PC's control cycle, which starts when the frames arrive (a real
+    PLC is another computer). The plant's arithmetic is the same either way.
     """
+    if work_at is not None and not 0.0 <= work_at < 1.0:
+        raise ValueError(f"work_at = {work_at!r} is invalid: allowed 0 <= work_at < 1 (a fraction of the period)")
     stop = stop or threading.Event()
     start = deadline = clock()
     ticks = 0
@@ -264,7 +283,13 @@ def run_realtime(sim: PlcSim, period: float, duration: float | None = None, *,
         if now - deadline > period:
             sim.stats["overruns"] += 1
             deadline = now
-        out = sim.tick(now)
+        scheduled = deadline
+        out = sim.tick(now) if work_at is None else sim.tick(now, step=False)
+        if work_at is not None:
+            delay = scheduled + work_at * period - clock()
+            if delay > 0:
+                sleep(delay)
+            sim.advance()
         if on_tick is not None:
             on_tick(out)
         ticks += 1

@@ -13,9 +13,13 @@ one-process stack :meth:`forward` hands the command over directly.
 Lifecycle: configure opens the bus (a failed open is retried with backoff), streams the sensor topics
 and sends frames with zero current and Enable 0; activate is the deliberate enable (it waits up to
 ``ENABLE_WAIT_S`` for fresh plausible data, then resets the PLC's latches and forwards commands);
-deactivate sends zero current (Enable 0) at once; cleanup closes the bus. A timer ticks the bridge
-every Ts whenever no frame went out since the last one, so the PLC's watchdog sees a steady stream
-and the timeouts act within a sample.
+deactivate sends zero current (Enable 0) at once; cleanup closes the bus. Every Ts the bridge's
+receive thread runs the keep-alive (``on_period`` of the core): a frame whenever none went out since
+the last one, so the PLC's watchdog sees a steady stream and the timeouts act within a sample, and
+the ``timer_hooks`` (the one-process stack: the cycle on a missing sample). The executor only
+supervises, every ``SUPERVISE_S``: while the receive thread is gone (bus down: reopen with backoff)
+or stuck (no keep-alive for 10 Ts) it ticks the bridge itself. So nothing wakes the executor at 100 Hz
+(its wait set over four nodes' services costs ~0.5 ms of interpreter time a wake).
 
 Safety (:class:`~excavator_control.can.bridge.CanBridge`): every safety stop — the bridge's own, the
 PLC's, and the controller's faults (its status ``reason`` in
@@ -54,6 +58,7 @@ from excavator_control.ros.wire import LabelledArray, joint_state
 
 NS = 1_000_000_000
 ENABLE_WAIT_S = 5.0  # activation waits this long for fresh plausible data before giving up
+SUPERVISE_S = 0.05  # the executor's check of the receive thread (the keep-alive itself runs there every Ts)
 
 
 class _Forwarding(SimpleManagedEntity):
@@ -80,7 +85,7 @@ class CanBridgeNode(NoQosEventHandlers, LifecycleNode):
         self.forwarding = _Forwarding()
         self.add_managed_entity(self.forwarding)
         self.sample_hooks: list = []  # called with each Sample in the receive thread (one-process stack)
-        self.timer_hooks: list = []  # called every Ts by the keep-alive timer (one-process stack: missing samples)
+        self.timer_hooks: list = []  # called every Ts by the keep-alive (one-process stack: missing samples)
         self.timer = None
         self.sub_cmd = None
         self._tx_lock = threading.Lock()
@@ -119,7 +124,8 @@ class CanBridgeNode(NoQosEventHandlers, LifecycleNode):
         try:
             self.bridge = CanBridge(cfg.bridge, cfg.cylinders, cfg.protocol, bus_factory=self._bus_factory,
                                     on_sample=self._on_sample, logger=self.get_logger(), ts=cfg.sample_time_s,
-                                    plausibility=PlausibilityLimits(supply_pressure_pa=cfg.model.supply_pressure_pa))
+                                    plausibility=PlausibilityLimits(supply_pressure_pa=cfg.model.supply_pressure_pa),
+                                    on_period=self._keepalive)
         except Exception as e:
             self.get_logger().error(f"configure failed: {type(e).__name__}: {e}")
             self.bridge = None
@@ -134,7 +140,7 @@ class CanBridgeNode(NoQosEventHandlers, LifecycleNode):
                                                     subscriber_qos(tp.VALVE_COMMAND))
             self.sub_status = self.create_subscription(Float64MultiArray, tp.CONTROLLER_STATUS, self._on_status,
                                                        subscriber_qos(tp.CONTROLLER_STATUS))
-        self.timer = self.create_timer(cfg.sample_time_s, self._keepalive)
+        self.timer = self.create_timer(SUPERVISE_S, self._supervise)
         return TransitionCallbackReturn.SUCCESS
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -226,8 +232,13 @@ class CanBridgeNode(NoQosEventHandlers, LifecycleNode):
         self._safety_sent = state
         level, message, detail = state
         values = {"detail": detail, "enable": "ros2 service call /can_bridge/enable std_srvs/srv/Trigger"}
-        self.pub_safety.publish(to_msg(DiagnosticStatus, m.diagnostic_status_fields(
-            "can_bridge/safety", level, message, values=values)))
+        try:
+            self.pub_safety.publish(to_msg(DiagnosticStatus, m.diagnostic_status_fields(
+                "can_bridge/safety", level, message, values=values)))
+        except Exception:
+            if self.context.ok():
+                raise
+            self.counts["publish_errors"] += 1  # the context went down meanwhile (Ctrl-C)
 
     # -- command path ---------------------------------------------------------------------------------
     def forward(self, currents, stamp_mono_ns: int) -> bool:
@@ -261,21 +272,41 @@ class CanBridgeNode(NoQosEventHandlers, LifecycleNode):
         self.forward(currents, self.clocks.mono_ns() - int(age * NS))
 
     def _tick(self) -> None:
-        with self._tx_lock:  # the executor's timer and the receive thread's one-process path
+        with self._tx_lock:  # the receive thread, the executor's services and the supervisor
             if self.bridge is not None:
                 self.bridge.tick()
 
-    def _keepalive(self) -> None:
+    def _supervise(self) -> None:
+        """The executor's check (``SUPERVISE_S``): the keep-alive when the receive thread is gone; a bare
+        tick (the bridge's gate: zero after the command timeout) when it is stuck, because its hooks wait
+        for the locks the stuck thread holds."""
         bridge = self.bridge
+        if bridge is not None and bridge.period_overdue():
+            if not bridge.rx_alive():
+                self._keepalive()
+                return
+            self._tick()
+        self.publish_safety()
+
+    def _keepalive(self) -> None:
+        """Every Ts from the receive thread (:meth:`_supervise` while it is gone)."""
+        if not self.context.ok():  # shutting down: frames only (zero: the bridge was disabled), no topics
+            self._tick_if_quiet()
+            return
         for hook in self.timer_hooks:
             try:
                 hook()
             except Exception as e:  # the bridge's own timeouts still hold
                 self.counts["hook_errors"] += 1
                 self.get_logger().error(f"timer hook failed: {type(e).__name__}: {e}", throttle_duration_sec=1.0)
+        self._tick_if_quiet()
+        self.publish_safety()
+
+    def _tick_if_quiet(self) -> None:
+        """A frame when none went out this period (the PLC's watchdog sees a steady stream)."""
+        bridge = self.bridge
         if bridge is not None and bridge.clock() - bridge.last_sent_at >= 0.9 * self.params.config.sample_time_s:
             self._tick()
-        self.publish_safety()
 
     # -- measurement path (bridge receive thread) -----------------------------------------------
     def _on_sample(self, sample) -> None:

@@ -33,6 +33,9 @@ from excavator_control.ros.runtime import Clocks, run_main, setup_or_destroy
 from excavator_control.ros.wire import joint_state
 
 
+WATCH_S = 0.1  # the stale-measurement warning's check (a log line and a counter: not on any stop path)
+
+
 class EstimatorNode(NoQosEventHandlers, Node):
     def __init__(self, name: str = "estimator", *, subscribe: bool = True, **kwargs):
         """``subscribe`` False: the one-process stack hands samples over by :meth:`update`."""
@@ -55,7 +58,7 @@ class EstimatorNode(NoQosEventHandlers, Node):
         self.stale_events = 0
         self._was_stale = False
         self._last_mono: int | None = None
-        self.create_timer(self.params.config.sample_time_s * 5, self._watch)
+        self.create_timer(WATCH_S, self._watch)
         self.diag = Diagnostics(self)
         self.diag.add("estimator", self._diagnostics)
         self.get_logger().info(f"estimator up: {len(JOINTS)} EKFs, disturbance state"

@@ -6,8 +6,10 @@ PLC scan runs every Ts on its own thread (:func:`~excavator_control.can.plc.run_
 ticks, overruns, the watchdog, the mode and rejected command frames on /diagnostics. With
 ``simulation.start_at_trajectory`` the machine starts at the first sample of the trajectory, as
 ``excavator-sim`` does. Every scan publishes the valve currents it applied on /excavator/sim/plc_valves
-(what the machine really got: the fail-safe tests watch it). Every parameter is read-only (restart to
-change).
+(what the machine really got: the fail-safe tests watch it), stamped with the scan's time. Each scan
+sends its frames at its deadline and steps the plant and publishes half a period later
+(``WORK_AT``): in the one-process SIL stack the simulated PLC shares the PC's interpreter, and its
+work then falls after the PC's cycle, not into it. Every parameter is read-only (restart to change).
 """
 from __future__ import annotations
 
@@ -27,6 +29,9 @@ from excavator_control.ros.params import NodeParameters
 from excavator_control.ros.qos import NoQosEventHandlers, publisher_qos
 from excavator_control.ros.runtime import Clocks, StartupError, run_main, setup_or_destroy
 from excavator_control.ros.wire import joint_state
+
+NS = 1_000_000_000
+WORK_AT = 0.5  # the plant's step and the topic, as a fraction of the scan period after the frames
 
 
 class SimulatedPlc:
@@ -70,7 +75,7 @@ class SimulatedPlc:
         from excavator_control.can.plc import run_realtime  # noqa: PLC0415
 
         try:
-            run_realtime(self.sim, self.cfg.sample_time_s, stop=self._stop, on_tick=self._on_scan)
+            run_realtime(self.sim, self.cfg.sample_time_s, stop=self._stop, on_tick=self._on_scan, work_at=WORK_AT)
         except Exception as e:  # the simulated machine stops; diagnostics say why
             self.error = f"{type(e).__name__}: {e}"
             self.node.get_logger().error(f"PLC simulation stopped: {self.error}")
@@ -78,7 +83,7 @@ class SimulatedPlc:
     def _on_scan(self, out) -> None:
         self.rate.add(out.now)
         try:
-            self.pub_valves.publish(joint_state(self.clocks.ros_ns(), JOINTS, effort=out.valves))
+            self.pub_valves.publish(joint_state(self.clocks.to_ros(int(out.now * NS)), JOINTS, effort=out.valves))
         except Exception:  # the context is shutting down: the scan goes on
             pass
 

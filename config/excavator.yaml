@@ -243,6 +243,9 @@ can_bridge:
     # the one-process control cycle.
     realtime_priority: 0                # SCHED_FIFO priority, e.g. 80; 0: off
     cpu_affinity: ""                    # e.g. "1" (with isolcpus=1); empty: every CPU
+    # Observers only (README, "Topics"): the six raw chamber pressures at 10 Hz; 1 = every PLC cycle.
+    # Each 100 Hz topic costs ~60 us of the control process's interpreter time per cycle.
+    chamber_pressures_every: 10
 
 plc_sim:
   ros__parameters:

@@ -328,6 +328,9 @@ def test_bridge_and_simulated_plc_on_a_virtual_bus(ros, cfg):
     y0 = np.array(msg.position)
     assert np.allclose(y0, plc.plant.state[:, 0], atol=2e-3)
     assert list(m.float64_array_groups(chambers.last)) == m.chamber_labels(JOINTS)
+    every = bridge.params["chamber_pressures_every"]
+    n_states, n_chambers = len(states.snapshot()), len(chambers.snapshot())
+    assert every == 10 and 1 <= n_chambers <= n_states // every + 1, (n_states, n_chambers)  # observers: 10 Hz
     rate = rate_from_stamps([t for t, _ in states.snapshot()[-50:]])
     assert 80 <= rate <= 120, f"cylinder state rate {rate:.1f} Hz"
 

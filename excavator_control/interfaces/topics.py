@@ -12,7 +12,8 @@ TOPICS: dict[str, tuple[str, str]] = {
         "measured cylinders from the PLC: position = stroke [m], effort = load pressure P_L [Pa]"),
     "/excavator/chamber_pressures": (
         "std_msgs/msg/Float64MultiArray",
-        "six chamber pressures [Pa], layout labels boom_piston, boom_rod, arm_piston, ..."),
+        "six chamber pressures [Pa], layout labels boom_piston, boom_rod, arm_piston, ...; every"
+        " can_bridge.chamber_pressures_every-th PLC cycle (observers only)"),
     "/excavator/state_estimate": (
         "sensor_msgs/msg/JointState",
         "EKF estimate: position = stroke [m], velocity [m/s], effort = load pressure [Pa]"),

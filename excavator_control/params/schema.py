@@ -207,6 +207,9 @@ NODE_SPECS: dict[str, dict[str, Spec]] = {
             " (needs CAP_SYS_NICE or `ulimit -r`; a warning, not a failure, when refused)")),
         "cpu_affinity": Spec(str, applies=NEXT_CONFIGURE, description=(
             "CPUs the control process runs on, comma-separated (e.g. \"1\" with isolcpus=1); empty: all")),
+        "chamber_pressures_every": Spec(int, 1, 1000, applies=NEXT_CONFIGURE, description=(
+            "publish /excavator/chamber_pressures every Nth PLC cycle (1: every cycle); for observers only:"
+            " the load pressures on cylinder_states, the EKF and the MPC take every cycle")),
     },
     "plc_sim": {
         **{k: Spec(s.kind, s.lo, s.hi, description=s.description, applies=READ_ONLY) for k, s in _BUS.items()},

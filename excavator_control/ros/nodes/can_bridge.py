@@ -2,7 +2,8 @@
 
 Publishes /excavator/cylinder_states (JointState boom, arm, bucket: position = stroke m, effort =
 load pressure Pa; a part missing in a PLC cycle is NaN; stamp = when the PLC cycle's last frame
-arrived) and /excavator/chamber_pressures for every PLC cycle, from the bridge's receive thread;
+arrived) for every PLC cycle and /excavator/chamber_pressures for every ``chamber_pressures_every``-th
+(observers only), from the bridge's receive thread;
 the one-process stack also hands each sample to the control cycle there (``sample_hooks``).
 
 Commands: /excavator/valve_command (JointState, effort = currents [A]) is judged by its *stamp*: one
@@ -93,6 +94,7 @@ class CanBridgeNode(NoQosEventHandlers, LifecycleNode):
         self.pub_chambers = self.create_publisher(Float64MultiArray, tp.CHAMBER_PRESSURES,
                                                   publisher_qos(tp.CHAMBER_PRESSURES))
         self._chambers = LabelledArray(m.chamber_labels(JOINTS))
+        self._chambers_every, self._samples = 1, 0
         self.sample_rate, self.cmd_rate = RateMeter(), RateMeter()
         self.counts = {"command_errors": 0, "stale_commands": 0, "publish_errors": 0, "hook_errors": 0}
         self.pub_safety = self.create_publisher(DiagnosticStatus, tp.SAFETY, publisher_qos(tp.SAFETY))
@@ -140,6 +142,7 @@ class CanBridgeNode(NoQosEventHandlers, LifecycleNode):
                                                     subscriber_qos(tp.VALVE_COMMAND))
             self.sub_status = self.create_subscription(Float64MultiArray, tp.CONTROLLER_STATUS, self._on_status,
                                                        subscriber_qos(tp.CONTROLLER_STATUS))
+        self._chambers_every = self.params["chamber_pressures_every"]
         self.timer = self.create_timer(SUPERVISE_S, self._supervise)
         return TransitionCallbackReturn.SUCCESS
 
@@ -323,9 +326,11 @@ class CanBridgeNode(NoQosEventHandlers, LifecycleNode):
                 self.counts["hook_errors"] += 1
                 self.get_logger().error(f"control cycle failed: {type(e).__name__}: {e}", throttle_duration_sec=1.0)
         strokes, p_load, chambers = sample.arrays()
+        self._samples += 1
         try:
             self.pub_states.publish(joint_state(stamp, JOINTS, strokes, (), p_load))
-            self.pub_chambers.publish(self._chambers.msg(chambers))
+            if self._samples % self._chambers_every == 0:
+                self.pub_chambers.publish(self._chambers.msg(chambers))
         except Exception:  # publisher destroyed during shutdown
             self.counts["publish_errors"] += 1
             return

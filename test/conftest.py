@@ -65,10 +65,12 @@ def make_plc(cfg, plant, bus, **kw):
 
 
 # The launch tests run the real ROS stack (bridge, simulated PLC, EKF, MPC) against the clock on a shared
-# 2-core VM; they assert zero fail-safe stops and the nominal tracking bounds. A stall of the whole VM
-# of 35-70 ms (seen a few times per CI run, never in the quiet-machine benchmark) trips the sensor or
-# command timeout there, as it would on the machine. Those tests, and only those, run up to 3 times; a
-# rerun shows as "R" and in the summary, so a flake stays visible. The unit tests never rerun.
+# 2-core VM; they assert zero fail-safe stops and the nominal tracking bounds. The host deschedules the
+# whole VM now and then (measured on an idle VM: a 61 ms gap with steal time on both vCPUs in 40 s); the
+# bridge no longer takes its own absence for the PLC's silence, but a stall that falls inside a cycle
+# still trips the sensor or command timeout there, as it would on the machine. Those tests, and only
+# those, run up to 3 times; a rerun shows as "R" and in the summary, so a flake stays visible. The unit
+# tests never rerun.
 LAUNCH_RERUNS = 2
 
 

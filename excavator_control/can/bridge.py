@@ -203,7 +203,7 @@ class CanBridge:
         self.output = "disabled"  # why the last frame carried what it carried
         self._urgent = False
         self._active_since: float | None = None  # first frame with Enable = 1 of this active period
-        self.last_sent_at = -math.inf  # bridge clock of the last frame sent (a node's keep-alive timer)
+        self.last_sent_at = -math.inf  # bridge clock of the last frame sent (the node's keep-alive)
         self._closed = False
         self._tx_lock = threading.Lock()
         self._log_lock = threading.Lock()

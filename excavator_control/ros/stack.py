@@ -5,9 +5,10 @@ python-can's virtual bus) run ``can_bridge``, ``estimator``, ``controller`` and 
 nodes with their topics, parameters, services and lifecycle — in one process. Each coherent PLC sample
 goes sample -> EKF -> MPC -> command frame synchronously in the bridge's receive thread, in the cycle
 it arrived (:class:`~excavator_control.can.link.ControlLink`, the object ``excavator-faults`` runs; an
-overdue sample: the same on the EKF's prediction, from the bridge's timer, two in a row at most); the
-topics are still published for observers and bags, but nothing on the critical path waits for DDS or
-for the executor. The controller's own timer only zeroes when samples stop. The planner reads the
+overdue sample: the same on the EKF's prediction, from the bridge's keep-alive in the same thread,
+two in a row at most); the topics are still published for observers and bags, but nothing on the
+critical path waits for DDS or for the executor, and nothing wakes the executor at 100 Hz. The
+controller's watchdog (zero when samples stop) runs in that keep-alive too. The planner reads the
 newest estimate by a call and hands every reference to the controller by a call before it publishes
 it (a runtime path change reaches the loop without ~50 ms of message (de)serialization).
 
@@ -90,7 +91,7 @@ class Stack:
         self.link = ControlLink(None, self.cycle, ts)  # the bridge exists once the node is configured
         self.bridge.sample_hooks.append(self.on_sample)
         self.bridge.timer_hooks.append(self.on_timer)
-        self.bridge.timer_hooks.append(self.controller.watchdog)  # one 100 Hz timer in the executor, not two
+        self.bridge.timer_hooks.append(self.controller.watchdog)  # in the receive thread: no executor timer
         self.cycles = 0
         self.realtime = self._realtime()
 
@@ -126,7 +127,7 @@ class Stack:
             gc.collect(0)  # between cycles: the next sample is most of a period away
 
     def on_timer(self) -> None:
-        """Every Ts (the bridge's keep-alive timer): an overdue sample runs the cycle on the EKF's
+        """Every Ts (the bridge's keep-alive, receive thread): an overdue sample runs the cycle on the EKF's
         prediction (:meth:`~excavator_control.can.link.ControlLink.on_timer`), up to two in a row."""
         bridge = self.bridge.bridge if self.bridge.active else None
         if bridge is None or self.link.bridge is None:

@@ -5,7 +5,7 @@ One :class:`Rig` is the machine's PC and PLC as they run: the real
 around the simulated plant, and the :class:`~excavator_control.can.link.ControlLink` the one-process
 ROS stack runs (EKF + MPC per sample), joined by a simulated wire that carries the real frames. Time is
 an event queue (PLC scans every Ts, frames on the wire, the controller's compute time, the bridge
-node's keep-alive timer at its own phase), so every run is exact and repeatable, and a fault's onset
+node's keep-alive at its own phase), so every run is exact and repeatable, and a fault's onset
 can be placed anywhere in the 10 ms cycle.
 
 Each :class:`FaultCase` is run with its onset swept over the cycle's phase (:func:`run_case`):
@@ -43,7 +43,7 @@ from excavator_control.params.schema import JOINTS
 
 WIRE_S = 0.00025  # one 8-byte frame at 500 kbit/s
 COMPUTE_S = 0.002  # sample -> command on the PC (EKF + MPC; measured 1-2 ms)
-TIMER_PHASE_S = 0.0037  # the bridge node's keep-alive timer, not synchronised with the PLC
+TIMER_PHASE_S = 0.0037  # the bridge node's keep-alive (every Ts), not synchronised with the PLC
 ONSET_S = 2.0  # the machine is moving by then
 OBSERVE_S = 0.6  # fault present
 INTERLOCK_S = 0.3  # cause removed, no re-enable yet

@@ -6,7 +6,7 @@ publishes /excavator/valve_command (JointState, effort = valve currents [A], sta
 measurement it was computed from), /excavator/reference (the reference tracked this tick) and
 /excavator/controller_status. A watchdog timer (every Ts) only zeroes: while no estimate came for
 ``estimate_timeout_s`` it ticks the loop every Ts, whose fail-safe sends zero current (in the
-one-process stack the bridge's keep-alive timer calls :meth:`watchdog`: one 100 Hz timer, not two).
+one-process stack the bridge's keep-alive, in its receive thread, calls :meth:`watchdog`: no timer).
 
 Clocks: the loop runs on the monotonic clock (timeouts, path time); message stamps are ROS time and
 converted keeping their age, so a ROS clock jump cannot move the machine; a jump of more than
@@ -109,7 +109,7 @@ class ControllerNode(NoQosEventHandlers, LifecycleNode):
             ]
         self._subs.append(self.create_subscription(JointTrajectory, tp.REFERENCE_TRAJECTORY, self._on_trajectory,
                                                    subscriber_qos(tp.REFERENCE_TRAJECTORY)))
-        if self._subscribe:  # the one-process stack calls watchdog() from the bridge's keep-alive timer
+        if self._subscribe:  # the one-process stack calls watchdog() from the bridge's keep-alive
             self.timer = self.create_timer(cfg.sample_time_s, self.watchdog)
         warm_up(JointTrajectory, JointState, Float64MultiArray, DiagnosticStatus)  # first use: ~45 ms of GIL
         self.get_logger().info(f"configured: solvers {list(loop.mc.controllers)} built in"

@@ -23,7 +23,7 @@ from excavator_control.identification.excitation import controller_reason
 from excavator_control.ros.nodes.can_bridge import CanBridgeNode, SimBridgeNode
 from excavator_control.ros.nodes.excite import ExciteNode
 from excavator_control.ros.runtime import run
-from excavator_control.ros.stack import GC_EVERY, NS, _args
+from excavator_control.ros.stack import GC_EVERY, NS, _args, start_frozen
 
 
 class IdentifyStack:
@@ -65,16 +65,8 @@ class IdentifyStack:
             gc.collect(0)
 
     def start(self, activate: bool) -> None:
-        """Configure, freeze what start-up allocated, then activate: a full collection after the bridge's
-        enable stalled the simulated PLC's thread past sensor_timeout_s (a latched stop before the run)."""
-        if activate:
-            for node in self.nodes:
-                node.trigger_configure()
-        gc.collect()
-        gc.freeze()
-        if activate:
-            for node in self.nodes:
-                node.trigger_activate()
+        """Configure, freeze, activate (:func:`~excavator_control.ros.stack.start_frozen`)."""
+        start_frozen(self.nodes, self.nodes, activate)
 
 
 def _main(sim: bool, args=None) -> int:

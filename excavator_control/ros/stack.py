@@ -157,18 +157,24 @@ class Stack:
         return out
 
     def start(self, activate: bool) -> None:
-        """Configure in dependency order, freeze what start-up allocated (the collector then only walks
-        what the cycles allocate), then activate. The full collection takes ~90 ms here: after the
-        bridge's enable it would stall the receive and simulated-PLC threads past sensor_timeout_s
-        (a latched stop before the run)."""
-        if activate:
-            for node in (self.bridge, self.planner, self.controller):
-                node.trigger_configure()
-        gc.collect()
-        gc.freeze()
-        if activate:
-            for node in (self.bridge, self.controller, self.planner):
-                node.trigger_activate()
+        """Configure and activate in dependency order (:func:`start_frozen`)."""
+        start_frozen((self.bridge, self.planner, self.controller), (self.bridge, self.controller, self.planner),
+                     activate)
+
+
+def start_frozen(configure_order, activate_order, activate: bool) -> None:
+    """Configure ``configure_order``, freeze what start-up allocated (the collector then only walks what the
+    cycles allocate), then activate ``activate_order`` (``activate`` False: collect and freeze only). The
+    full collection takes ~90 ms here: after the bridge's enable it would stall the receive and
+    simulated-PLC threads past sensor_timeout_s (a latched stop before the run)."""
+    if activate:
+        for node in configure_order:
+            node.trigger_configure()
+    gc.collect()
+    gc.freeze()
+    if activate:
+        for node in activate_order:
+            node.trigger_activate()
 
 
 def _args(argv):

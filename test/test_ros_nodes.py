@@ -704,7 +704,7 @@ def test_excite_waits_for_the_bridge_sends_in_order_with_the_measurements_stamp_
     excite = ros.add(ExciteNode(context=ros.context, parameter_overrides=[
         Parameter("duration_s", value=2.0), Parameter("start_delay_s", value=0.2), Parameter("tail_s", value=0.3)]))
     order = []
-    for pub, what in ((excite.pub_cmd, "cmd"), (excite.pub_ref, "ref")):
+    for pub, what in ((excite.topics.cmd, "cmd"), (excite.topics.ref, "ref")):
         def wrap(msg, _publish=pub.publish, _what=what):
             order.append((_what, m.header_stamp_ns(msg)))
             _publish(msg)

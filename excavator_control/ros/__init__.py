@@ -6,8 +6,8 @@
   change is judged), :mod:`~excavator_control.ros.health` (rates, diagnostic levels),
   :mod:`~excavator_control.ros.launch_plan` (what a launch starts)
 - with rclpy: :mod:`~excavator_control.ros.params`, :mod:`~excavator_control.ros.qos`,
-  :mod:`~excavator_control.ros.diagnostics`, :mod:`~excavator_control.ros.runtime`,
-  :mod:`~excavator_control.ros.testing`
+  :mod:`~excavator_control.ros.commander` (a valve commander's topics), :mod:`~excavator_control.ros.diagnostics`,
+  :mod:`~excavator_control.ros.runtime`, :mod:`~excavator_control.ros.testing`
 
 Importing this package imports nothing: the ROS-free modules load without ROS installed.
 """

@@ -38,14 +38,13 @@ from excavator_control.control.reference import NS, age_s, make_trajectory
 from excavator_control.interfaces import messages as m
 from excavator_control.interfaces import topics as tp
 from excavator_control.params.schema import JOINTS
+from excavator_control.ros.commander import CommanderTopics
 from excavator_control.ros.diagnostics import Diagnostics
 from excavator_control.ros.health import RateMeter
 from excavator_control.ros.params import NodeParameters
-from excavator_control.ros.qos import NoQosEventHandlers, publisher_qos, subscriber_qos
+from excavator_control.ros.qos import NoQosEventHandlers, subscriber_qos
 from excavator_control.ros.runtime import Clocks, guard_lifecycle, run_main, setup_or_destroy, warm_up
-from excavator_control.ros.wire import joint_state, status_array
 
-ZERO_REPEATS = 3  # zero commands sent on deactivate/shutdown (one may be lost on a lossy link)
 STATUS_EXTRA = ("latency_ms", "path_s", "rate", "index", "stamp_sec", "stamp_nsec")
 TAKEN_KEPT = 16  # references taken by a call whose topic copy may still be queued
 CLOCK_JUMP_S = 0.02  # a ROS clock step beyond this between two estimates is a fault
@@ -72,11 +71,7 @@ class ControllerNode(NoQosEventHandlers, LifecycleNode):
         self.timer = None
         self._last_tick_mono = 0
         self._last_estimate_mono = 0
-        self.pub_cmd = self.create_lifecycle_publisher(JointState, tp.VALVE_COMMAND, publisher_qos(tp.VALVE_COMMAND))
-        self.pub_ref = self.create_lifecycle_publisher(JointState, tp.REFERENCE, publisher_qos(tp.REFERENCE))
-        self.pub_status = self.create_lifecycle_publisher(Float64MultiArray, tp.CONTROLLER_STATUS,
-                                                          publisher_qos(tp.CONTROLLER_STATUS))
-        self._status = status_array(JOINTS, STATUS_EXTRA)
+        self.topics = CommanderTopics(self, STATUS_EXTRA)
         self.cmd_rate, self.est_rate = RateMeter(), RateMeter()
         self._solve_ms: list[float] = []
         self.latency_ms: list[float] = []
@@ -85,7 +80,7 @@ class ControllerNode(NoQosEventHandlers, LifecycleNode):
 
     @property
     def active(self) -> bool:
-        return self.pub_cmd.is_activated
+        return self.topics.active
 
     # -- lifecycle ------------------------------------------------------------------------------
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -275,14 +270,14 @@ class ControllerNode(NoQosEventHandlers, LifecycleNode):
         """What a tick commanded, for observers and bags: the valve command and the tracked reference
         (stamped ``stamp_ns``, ROS time of the measurement) and the status with the sample -> command
         latency [ms]. On the one-process path this runs after the frame went out."""
-        self.pub_cmd.publish(joint_state(stamp_ns, JOINTS, effort=out.currents))
+        self.topics.command(stamp_ns, out.currents)
         if out.index >= 0:
-            self.pub_ref.publish(joint_state(stamp_ns, JOINTS, out.reference, out.reference_velocity))
+            self.topics.reference(stamp_ns, out.reference, out.reference_velocity)
         self.latency_ms.append(latency_ms)
         values = [out.solve_ms, m.CONTROLLER_KINDS.index(out.kind), REASONS.index(out.reason), latency_ms,
                   out.path_s, out.rate, out.index, *divmod(int(stamp_ns), NS)]
         values += [v for pair in zip(out.status, out.model_inputs) for v in pair]
-        self.pub_status.publish(self._status.msg(values))
+        self.topics.status_values(values)
 
     def watchdog(self) -> None:
         """No estimate for estimate_timeout_s: tick every Ts anyway, so the loop's fail-safe zeroes the
@@ -303,9 +298,7 @@ class ControllerNode(NoQosEventHandlers, LifecycleNode):
         with self.lock:
             if self.loop is not None:
                 self.loop.zero(reason)
-        stamp = self.clocks.ros_ns()
-        for _ in range(ZERO_REPEATS):
-            self.pub_cmd.publish(joint_state(stamp, JOINTS, effort=np.zeros(3)))
+        self.topics.zero(self.clocks.ros_ns())
 
     # -- parameters -----------------------------------------------------------------------------
     def _validate(self, changes: dict) -> tuple[bool, str]:

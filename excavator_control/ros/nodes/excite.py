@@ -42,15 +42,14 @@ from excavator_control.identification.signals import MA
 from excavator_control.interfaces import messages as m
 from excavator_control.interfaces import topics as tp
 from excavator_control.params.schema import JOINTS, ConfigError
+from excavator_control.ros.commander import CommanderTopics
 from excavator_control.ros.diagnostics import Diagnostics
 from excavator_control.ros.experiment import RunEnd, health, node_path, other_commanders
 from excavator_control.ros.health import RateMeter
 from excavator_control.ros.params import NodeParameters
-from excavator_control.ros.qos import NEWEST, NoQosEventHandlers, publisher_qos, subscriber_qos
+from excavator_control.ros.qos import NEWEST, NoQosEventHandlers, subscriber_qos
 from excavator_control.ros.runtime import Clocks, guard_lifecycle, run, setup_or_destroy, warm_up
-from excavator_control.ros.wire import joint_state, status_array
 
-ZERO_REPEATS = 3  # zero commands sent on deactivate/exit (one may be lost on a lossy link)
 INTERLOCK_S = 0.5  # how often the graph is checked for another valve commander
 STATUS_EXTRA = ("excitation_reason", "t_s", "index", "excitation_a", "stamp_sec", "stamp_nsec")
 
@@ -76,18 +75,14 @@ class ExciteNode(NoQosEventHandlers, LifecycleNode):
         self._last_meas_mono = 0
         self._last_tick_mono = 0
         self._solve_ms = 0.0
-        self.pub_cmd = self.create_lifecycle_publisher(JointState, tp.VALVE_COMMAND, publisher_qos(tp.VALVE_COMMAND))
-        self.pub_ref = self.create_lifecycle_publisher(JointState, tp.REFERENCE, publisher_qos(tp.REFERENCE))
-        self.pub_status = self.create_lifecycle_publisher(Float64MultiArray, tp.CONTROLLER_STATUS,
-                                                          publisher_qos(tp.CONTROLLER_STATUS))
-        self._status = status_array(JOINTS, STATUS_EXTRA)
+        self.topics = CommanderTopics(self, STATUS_EXTRA)
         self.cmd_rate, self.meas_rate = RateMeter(), RateMeter()
         self.diag = Diagnostics(self)
         self.diag.add("excite", self._diagnostics)
 
     @property
     def active(self) -> bool:
-        return self.pub_cmd.is_activated
+        return self.topics.active
 
     # -- lifecycle ------------------------------------------------------------------------------
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -253,14 +248,14 @@ class ExciteNode(NoQosEventHandlers, LifecycleNode):
 
     def _publish(self, out, stamp_ns: int, measured: bool) -> None:
         """Command first, then the held strokes (a measured tick of the run or its tail), then the status."""
-        self.pub_cmd.publish(joint_state(stamp_ns, JOINTS, effort=out.currents))
+        self.topics.command(stamp_ns, out.currents)
         if measured and out.index >= 0 and self.end.reference_due(self._last_tick_mono):
-            self.pub_ref.publish(joint_state(stamp_ns, JOINTS, out.reference, np.zeros(len(JOINTS))))
+            self.topics.reference(stamp_ns, out.reference, np.zeros(len(JOINTS)))
         zeroed = 0.0 if out.running else 2.0
         values = [self._solve_ms, float("nan"), CONTROLLER_REASONS.index(controller_reason(out.reason)),
                   REASONS.index(out.reason), out.t_s, out.index, out.excitation, *divmod(int(stamp_ns), NS)]
         values += [v for u in out.model_inputs for v in (zeroed, u)]
-        self.pub_status.publish(self._status.msg(values))
+        self.topics.status_values(values)
 
     def _watchdog(self) -> None:
         """No measurement for measurement_timeout_s: tick anyway (the loop zeroes); the run's end."""
@@ -280,9 +275,7 @@ class ExciteNode(NoQosEventHandlers, LifecycleNode):
             self.context.try_shutdown()
 
     def _publish_zero(self) -> None:
-        stamp = self.clocks.ros_ns()
-        for _ in range(ZERO_REPEATS):
-            self.pub_cmd.publish(joint_state(stamp, JOINTS, effort=np.zeros(len(JOINTS))))
+        self.topics.zero(self.clocks.ros_ns())
 
     # -- parameters -----------------------------------------------------------------------------
     def _validate(self, changes: dict) -> tuple[bool, str]:
